@@ -1,0 +1,1 @@
+"""Onboard companion computer: monocular tracker, scale EKF, vision position and setpoints."""

@@ -1,0 +1,1 @@
+"""Simulator: JSBSim multirotor plant, sensors, environment, PX4 simulator link, launcher."""

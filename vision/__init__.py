@@ -1,0 +1,1 @@
+"""Monocular vision library: camera models, features, PTAM-style tracking and mapping."""
