@@ -1,0 +1,192 @@
+"""The airframe: a frozen, typed view of ``airframes/*.json``.
+
+Units are in every field name. Positions are in the body FRD frame relative to the
+centre of gravity. Rotor thrust is ``k_t * omega**2`` along body -z, reaction torque is
+``k_q * omega**2`` about body z, opposing the rotor's spin (a CCW rotor seen from above
+pushes the body clockwise, i.e. positive yaw torque in FRD).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sim.config import load_validated, validate
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RotorGeometry:
+    """One rotor: hub position in body FRD [m] and spin direction seen from above."""
+
+    pos_frd_m: Vec3
+    spin: str  # "cw" or "ccw"
+
+    @property
+    def yaw_sign(self) -> float:
+        """Sign of this rotor's reaction torque about body z (FRD): +1 for CCW rotors."""
+        return 1.0 if self.spin == "ccw" else -1.0
+
+
+@dataclass(frozen=True)
+class RotorConstants:
+    """Rotor and motor constants shared by every rotor."""
+
+    thrust_coeff_n_per_rad2s2: float
+    torque_coeff_nm_per_rad2s2: float
+    omega_min_rad_s: float
+    omega_max_rad_s: float
+    time_constant_s: float
+    diameter_in: float = float("nan")
+
+    @property
+    def max_thrust_n(self) -> float:
+        """Thrust of one rotor at full speed [N]."""
+        return self.thrust_coeff_n_per_rad2s2 * self.omega_max_rad_s**2
+
+    @property
+    def moment_ratio_m(self) -> float:
+        """Reaction torque per unit thrust [N m / N] (PX4's CA_ROTORn_KM)."""
+        return self.torque_coeff_nm_per_rad2s2 / self.thrust_coeff_n_per_rad2s2
+
+
+@dataclass(frozen=True)
+class Drag:
+    """Body-axis drag on the airspeed: F_i = -(c1_i v_i + c2_i v_i |v_i|)."""
+
+    linear_ns_per_m: Vec3
+    quadratic_ns2_per_m2: Vec3
+
+
+@dataclass(frozen=True)
+class LandingGear:
+    """Four skid contact points at (+-w, +-w, h) in FRD, spring-damper each."""
+
+    skid_half_width_m: float
+    height_below_cg_m: float
+    spring_n_per_m: float
+    damping_ns_per_m: float
+    friction_static: float = 0.8
+    friction_dynamic: float = 0.5
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    """Accelerometer and gyro noise figures (continuous-time densities)."""
+
+    accel_noise_density_mps2_per_sqrthz: float
+    accel_bias_random_walk_mps3_per_sqrthz: float
+    gyro_noise_density_rad_s_per_sqrthz: float
+    gyro_bias_random_walk_rad_s2_per_sqrthz: float
+    accel_bias_initial_mps2: float = 0.0
+    gyro_bias_initial_rad_s: float = 0.0
+    part: str = ""
+
+
+@dataclass(frozen=True)
+class MagSpec:
+    """Magnetometer: rate [Hz], earth field in NED [gauss], white noise [gauss]."""
+
+    rate_hz: float
+    field_ned_gauss: Vec3
+    noise_gauss: float
+    part: str = ""
+
+
+@dataclass(frozen=True)
+class BaroSpec:
+    """Pressure sensor: rate [Hz], white noise [Pa], slow drift as random walk [Pa/sqrt(s)]."""
+
+    rate_hz: float
+    noise_pa: float
+    drift_random_walk_pa_per_sqrts: float
+    temperature_noise_degc: float = 0.0
+    part: str = ""
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """A multirotor airframe (mass [kg], inertia [kg m^2], rotors, drag, gear, sensors)."""
+
+    name: str
+    mass_kg: float
+    inertia_kgm2: Vec3  # (ixx, iyy, izz), principal axes assumed
+    geometry: str
+    rotors: tuple[RotorGeometry, ...]
+    rotor: RotorConstants
+    drag: Drag
+    gear: LandingGear
+    imu: ImuSpec
+    mag: MagSpec
+    baro: BaroSpec
+
+    @property
+    def max_total_thrust_n(self) -> float:
+        """All rotors at full speed [N]."""
+        return self.rotor.max_thrust_n * len(self.rotors)
+
+    @property
+    def hover_command(self) -> float:
+        """Normalised motor command for hover, with thrust proportional to command squared."""
+        return math.sqrt(self.mass_kg * 9.80665 / self.max_total_thrust_n)
+
+
+def _vec3(v: list[float]) -> Vec3:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def airframe_from_dict(data: dict[str, Any], source: str = "<airframe>") -> Airframe:
+    """Validate and convert a parsed airframe document."""
+    validate(data, "airframe", source)
+    s = data["sensors"]
+    inertia = data["inertia_kgm2"]
+    return Airframe(
+        name=data["name"],
+        mass_kg=float(data["mass_kg"]),
+        inertia_kgm2=(float(inertia["ixx"]), float(inertia["iyy"]), float(inertia["izz"])),
+        geometry=data["geometry"],
+        rotors=tuple(RotorGeometry(_vec3(r["pos_frd_m"]), r["spin"]) for r in data["rotors"]),
+        rotor=RotorConstants(**data["rotor"]),
+        drag=Drag(_vec3(data["drag"]["linear_ns_per_m"]),
+                  _vec3(data["drag"]["quadratic_ns2_per_m2"])),
+        gear=LandingGear(**data["landing_gear"]),
+        imu=ImuSpec(**{k: v for k, v in s["imu"].items() if k != "rate_hz"}),
+        mag=MagSpec(
+            rate_hz=float(s["mag"]["rate_hz"]),
+            field_ned_gauss=_vec3(s["mag"]["field_ned_gauss"]),
+            noise_gauss=float(s["mag"]["noise_gauss"]),
+            part=s["mag"].get("part", ""),
+        ),
+        baro=BaroSpec(**s["baro"]),
+    )
+
+
+def load_airframe(path: str | Path) -> Airframe:
+    """Load and validate an airframe JSON file; raises ``ConfigError`` naming the field."""
+    return airframe_from_dict(load_validated(path, "airframe"), str(path))
+
+
+def autopilot_params(af: Airframe) -> dict[str, float]:
+    """PX4-style vehicle parameters the autopilot needs for this airframe.
+
+    The autopilot never reads airframe files (as PX4 does not): the launcher hands it
+    these values, named as PX4's control allocation names them (CA_ROTORn_PX/PY/KM/CT),
+    plus the vehicle mass and inertia used by NDI and the rate loop.
+    """
+    p: dict[str, float] = {
+        "CA_ROTOR_COUNT": float(len(af.rotors)),
+        "THR_MDL_FAC": 1.0,
+        "VEH_MASS_KG": af.mass_kg,
+        "VEH_IXX": af.inertia_kgm2[0],
+        "VEH_IYY": af.inertia_kgm2[1],
+        "VEH_IZZ": af.inertia_kgm2[2],
+    }
+    for i, r in enumerate(af.rotors):
+        p[f"CA_ROTOR{i}_PX"] = r.pos_frd_m[0]
+        p[f"CA_ROTOR{i}_PY"] = r.pos_frd_m[1]
+        p[f"CA_ROTOR{i}_KM"] = r.yaw_sign * af.rotor.moment_ratio_m
+        p[f"CA_ROTOR{i}_CT"] = af.rotor.max_thrust_n
+    return p

@@ -1,0 +1,388 @@
+"""The sim process: PX4's simulator protocol on TCP 4560 in lockstep, plus sync clients.
+
+Lockstep (as PX4's simulator_mavlink expects): the sim is the TCP server, the autopilot
+connects; each step the sim sends HIL_SENSOR (1 kHz) and, at ``truth_rate_hz``,
+HIL_STATE_QUATERNION (ground truth), then advances 1 ms only after the autopilot has
+answered with HIL_ACTUATOR_CONTROLS.
+
+Sync clients (TCP ``sync_port``, JSON lines) are processes that must act at exact sim
+times so that a run is repeatable: the mocap source and the scenario driver. A client
+says hello with the sim times it wants to be woken at (a list, or a period and a delay);
+at each such time the sim pauses, sends ``{"t_us": ...}`` (with the truth captured
+``delay_us`` earlier when asked) and waits for ``{"done": true}`` before it sends the next
+HIL_SENSOR. Whatever the client sent to the autopilot meanwhile is therefore seen by the
+autopilot at exactly that sim time, however slow the machine is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import select
+import socket
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.airframe import load_airframe
+from sim.config import ConfigError
+from sim.mav import Encoder, Parser, mavlink
+from sim.plant import Truth
+from sim.scenario import Scenario, load_scenario
+from sim.simulation import Simulation
+
+log = logging.getLogger("sim")
+
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+HISTORY_STEPS = 2000  # 2 s of truth kept for delayed capture
+
+
+class SimError(RuntimeError):
+    """A failure of the sim's links (autopilot gone, sync client gone)."""
+
+
+@dataclass
+class SyncClient:
+    """One sync client and its pending wake-up times [us]."""
+
+    name: str
+    sock: socket.socket
+    wake_us: list[int] = field(default_factory=list)
+    period_us: int = 0
+    delay_us: int = 0
+    want_truth: bool = False
+    buf: bytes = b""
+
+    def next_wake(self) -> int:
+        return self.wake_us[0] if self.wake_us else -1
+
+
+def truth_dict(t: Truth) -> dict[str, Any]:
+    """JSON form of a truth sample for sync clients."""
+    return {
+        "time_usec": t.time_usec,
+        "pos_ned_m": list(t.pos_ned_m),
+        "vel_ned_mps": list(t.vel_ned_mps),
+        "q_wxyz": list(t.q_wxyz),
+    }
+
+
+def _recv_line(c: SyncClient, timeout_s: float) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout_s
+    while b"\n" not in c.buf:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise SimError(f"sync client {c.name!r} did not answer within {timeout_s:.0f} s")
+        r, _, _ = select.select([c.sock], [], [], left)
+        if r:
+            chunk = c.sock.recv(65536)
+            if not chunk:
+                raise SimError(f"sync client {c.name!r} disconnected")
+            c.buf += chunk
+    line, c.buf = c.buf.split(b"\n", 1)
+    try:
+        msg: dict[str, Any] = json.loads(line)
+    except json.JSONDecodeError as exc:
+        raise SimError(f"sync client {c.name!r} sent bad JSON: {exc}") from None
+    return msg
+
+
+class SimDaemon:
+    """Socket shell around :class:`Simulation` (see module docstring)."""
+
+    def __init__(
+        self,
+        sim: Simulation,
+        host: str = "127.0.0.1",
+        hil_port: int = 4560,
+        sync_port: int = 4561,
+        sync_clients: int = 0,
+        speed: float = 0.0,
+        truth_rate_hz: float = 100.0,
+        record_rate_hz: float = 200.0,
+        max_time_s: float = math.inf,
+        answer_timeout_s: float = 20.0,
+    ) -> None:
+        self.sim = sim
+        self.host = host
+        self.hil_port = hil_port
+        self.sync_port = sync_port
+        self.n_sync = sync_clients
+        self.speed = speed
+        self.truth_every = max(1, int(round(1000.0 / truth_rate_hz)))
+        self.record_every = max(1, int(round(1000.0 / record_rate_hz)))
+        self.max_time_us = int(max_time_s * 1e6) if math.isfinite(max_time_s) else 2**62
+        self.answer_timeout_s = answer_timeout_s
+        self.enc = Encoder(sysid=1, compid=51)
+        self.parser = Parser()
+        self.clients: list[SyncClient] = []
+        self.history: deque[Truth] = deque(maxlen=HISTORY_STEPS)
+        self.records: list[tuple[float, ...]] = []
+        self.steps = 0
+        self.wall_s = 0.0
+        self.stop_reason = ""
+        self._stop = False
+
+    # -- set-up -----------------------------------------------------------------------
+    def _listen(self, port: int) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((self.host, port))
+        s.listen(8)
+        return s
+
+    def bind(self) -> None:
+        """Open the listening sockets (the launcher waits for this to be printed)."""
+        self._hil_srv = self._listen(self.hil_port)
+        self._sync_srv = self._listen(self.sync_port) if self.n_sync else None
+
+    def accept(self, timeout_s: float = 60.0) -> None:
+        """Wait for the autopilot and every sync client to connect."""
+        deadline = time.monotonic() + timeout_s
+        self.hil: socket.socket | None = None
+        pending = [self._hil_srv] + ([self._sync_srv] if self._sync_srv else [])
+        while self.hil is None or len(self.clients) < self.n_sync:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise SimError(
+                    f"timed out waiting for connections (autopilot: {self.hil is not None}, "
+                    f"sync clients: {len(self.clients)}/{self.n_sync})"
+                )
+            r, _, _ = select.select(pending, [], [], left)
+            for srv in r:
+                conn, _ = srv.accept()
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                if srv is self._hil_srv:
+                    self.hil = conn
+                    log.info("autopilot connected on TCP %d", self.hil_port)
+                else:
+                    self._add_client(conn)
+        assert self.hil is not None
+        self.hil.setblocking(False)
+
+    def _add_client(self, conn: socket.socket) -> None:
+        c = SyncClient(name="?", sock=conn)
+        hello = _recv_line(c, 10.0)
+        c.name = str(hello.get("hello", "client"))
+        c.period_us = int(hello.get("period_us", 0))
+        c.delay_us = int(hello.get("delay_us", 0))
+        c.want_truth = bool(hello.get("truth", False))
+        c.wake_us = sorted(int(t) for t in hello.get("wake_us", []))
+        if c.period_us > 0:
+            c.wake_us.append(int(hello.get("phase_us", 0)) + c.delay_us)
+        self.clients.append(c)
+        log.info("sync client %r connected", c.name)
+
+    # -- run --------------------------------------------------------------------------
+    def _service_sync(self, t_us: int) -> None:
+        for c in self.clients:
+            while c.wake_us and c.wake_us[0] <= t_us:
+                wake = c.wake_us.pop(0)
+                msg: dict[str, Any] = {"t_us": t_us}
+                if c.want_truth:
+                    back = (t_us - c.delay_us - self.sim.time_usec) // 1000
+                    idx = len(self.history) - 1 + int(back)
+                    if 0 <= idx < len(self.history):
+                        msg["truth"] = truth_dict(self.history[idx])
+                c.sock.sendall((json.dumps(msg) + "\n").encode())
+                reply = _recv_line(c, self.answer_timeout_s)
+                for w in reply.get("wake_us", []):
+                    c.wake_us.append(int(w))
+                if c.period_us > 0:
+                    c.wake_us.append(wake + c.period_us)
+                c.wake_us.sort()
+                if reply.get("stop"):
+                    self._stop = True
+                    self.stop_reason = f"stopped by {c.name}: {reply.get('reason', '')}".strip()
+
+    def _send_sensors(self) -> None:
+        s = self.sim.sensors()
+        a, g, m = s.accel_frd_mps2, s.gyro_frd_rad_s, s.mag_frd_gauss
+        msg = mavlink.MAVLink_hil_sensor_message(
+            s.time_usec, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
+            s.abs_pressure_hpa, 0.0, s.pressure_alt_m, s.temperature_degc, s.fields_updated, 0,
+        )
+        out = self.enc.pack(msg)
+        if self.steps % self.truth_every == 0:
+            out += self.enc.pack(self._truth_msg(self.sim.truth))
+        assert self.hil is not None
+        self.hil.setblocking(True)
+        self.hil.sendall(out)
+        self.hil.setblocking(False)
+
+    @staticmethod
+    def _truth_msg(t: Truth) -> mavlink.MAVLink_message:
+        v = t.vel_ned_mps
+        f = t.accel_ned_mps2
+        speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+
+        def cm(x: float) -> int:
+            return max(-32767, min(32767, int(round(x * 100))))
+
+        def mg(x: float) -> int:
+            return max(-32767, min(32767, int(round(x / 9.80665 * 1000))))
+
+        return mavlink.MAVLink_hil_state_quaternion_message(
+            t.time_usec, list(t.q_wxyz), t.rates_frd_rad_s[0], t.rates_frd_rad_s[1],
+            t.rates_frd_rad_s[2], int(round(t.lat_deg * 1e7)), int(round(t.lon_deg * 1e7)),
+            int(round(t.alt_msl_m * 1000)), cm(v[0]), cm(v[1]), cm(v[2]),
+            min(65535, int(speed * 100)), min(65535, int(speed * 100)),
+            mg(f[0]), mg(f[1]), mg(f[2]),
+        )
+
+    def _wait_actuators(self) -> tuple[list[float], bool]:
+        assert self.hil is not None
+        sock = self.hil
+        spins = 0
+        deadline = 0.0
+        while True:
+            try:
+                data = sock.recv(65536)
+            except BlockingIOError:
+                spins += 1
+                if spins > 20000:  # the autopilot is slow: stop burning the core
+                    if deadline == 0.0:
+                        deadline = time.monotonic() + self.answer_timeout_s
+                    elif time.monotonic() > deadline:
+                        raise SimError(
+                            f"autopilot did not answer HIL_SENSOR within "
+                            f"{self.answer_timeout_s:.0f} s") from None
+                    select.select([sock], [], [], 0.01)
+                continue
+            if not data:
+                raise SimError("autopilot closed the simulator link")
+            last = None
+            for m in self.parser.feed(data):
+                if m.get_msgid() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                    last = m
+            if last is not None:
+                return list(last.controls), bool(last.mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def _record(self, t: Truth) -> None:
+        p, v, q = t.pos_ned_m, t.vel_ned_mps, t.q_wxyz
+        f = self.sim.push_ned_n
+        self.records.append((t.time_usec * 1e-6, p[0], p[1], p[2], v[0], v[1], v[2],
+                             q[0], q[1], q[2], q[3], float(t.on_ground), f[0], f[1], f[2]))
+
+    def run(self) -> None:
+        """Lockstep loop until the time limit, a sync client's stop, or a link failure."""
+        sim = self.sim
+        wall0 = time.perf_counter()
+        self.history.append(sim.truth)
+        self._record(sim.truth)
+        try:
+            while not self._stop:
+                t_us = sim.time_usec
+                if t_us >= self.max_time_us:
+                    self.stop_reason = "time limit reached"
+                    break
+                self._service_sync(t_us)
+                if self._stop:
+                    break
+                self._send_sensors()
+                cmds, armed = self._wait_actuators()
+                truth = sim.step(cmds, armed)
+                self.history.append(truth)
+                self.steps += 1
+                if self.steps % self.record_every == 0:
+                    self._record(truth)
+                if self.speed > 0:
+                    ahead = truth.time_usec * 1e-6 / self.speed - (time.perf_counter() - wall0)
+                    if ahead > 0.002:
+                        time.sleep(ahead)
+        finally:
+            self.wall_s = time.perf_counter() - wall0
+
+    def save_truth(self, path: Path) -> None:
+        """Write the recorded truth (200 Hz) to an ``.npz`` file."""
+        arr = np.array(self.records, dtype=np.float64)
+        np.savez_compressed(
+            path, columns=np.array(TRUTH_COLUMNS), data=arr,
+            parse_errors=np.array(self.parser.bad_packets),
+        )
+
+    def close(self) -> None:
+        """Close every socket."""
+        for c in self.clients:
+            c.sock.close()
+        for s in (getattr(self, "hil", None), getattr(self, "_hil_srv", None),
+                  getattr(self, "_sync_srv", None)):
+            if s is not None:
+                s.close()
+
+
+TRUTH_COLUMNS = ("t_s", "n_m", "e_m", "d_m", "vn_mps", "ve_mps", "vd_mps",
+                 "qw", "qx", "qy", "qz", "on_ground", "push_n_n", "push_e_n", "push_d_n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface of ``python -m sim``."""
+    p = argparse.ArgumentParser(prog="python -m sim", description=__doc__.split("\n")[0])
+    p.add_argument("--airframe", default=None, help="airframe JSON (default: the scenario's)")
+    p.add_argument("--scenario", default=None, help="scenario JSON (environment, disturbances)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: scenario's)")
+    p.add_argument("--speed", type=float, default=0.0,
+                   help="1 = real time, 0 = as fast as possible (default 0)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--hil-port", type=int, default=4560)
+    p.add_argument("--sync-port", type=int, default=4561)
+    p.add_argument("--sync-clients", type=int, default=0,
+                   help="number of sync clients to wait for before starting")
+    p.add_argument("--truth-rate-hz", type=float, default=100.0,
+                   help="HIL_STATE_QUATERNION rate (default 100)")
+    p.add_argument("--max-time", type=float, default=None, help="stop after this sim time [s]")
+    p.add_argument("--truth-out", default=None, help="write the 200 Hz truth here (.npz)")
+    p.add_argument("--connect-timeout", type=float, default=60.0)
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m sim``; returns the process exit code."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="sim: %(message)s", stream=sys.stderr)
+    try:
+        scenario = (load_scenario(args.scenario) if args.scenario
+                    else Scenario(name="free", takeoff_alt_m=1.0, hover_s=1.0))
+        scenario = scenario.with_overrides(seed=args.seed, airframe=args.airframe)
+        af = load_airframe(scenario.airframe)
+    except ConfigError as exc:
+        print(f"sim: error: {exc}", file=sys.stderr)
+        return 2
+    max_time = args.max_time if args.max_time is not None else (
+        scenario.max_sim_time_s if args.scenario else math.inf)
+    sim = Simulation(af, scenario, scenario.seed)
+    d = SimDaemon(sim, host=args.host, hil_port=args.hil_port, sync_port=args.sync_port,
+                  sync_clients=args.sync_clients, speed=args.speed,
+                  truth_rate_hz=args.truth_rate_hz, max_time_s=max_time)
+    try:
+        d.bind()
+    except OSError as exc:
+        print(f"sim: error: cannot listen on {args.host}: {exc}", file=sys.stderr)
+        return 2
+    print(f"sim: listening hil={args.hil_port} sync={args.sync_port}", flush=True)
+    code = 0
+    try:
+        d.accept(args.connect_timeout)
+        d.run()
+        log.info("finished at t=%.3f s after %d steps in %.1f s wall (%s)",
+                 sim.time_usec * 1e-6, d.steps, d.wall_s, d.stop_reason or "done")
+    except SimError as exc:
+        print(f"sim: error: {exc}", file=sys.stderr)
+        code = 1
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        if args.truth_out:
+            d.save_truth(Path(args.truth_out))
+        d.close()
+        sim.close()
+    return code

@@ -1,0 +1,232 @@
+"""The 6-DOF plant on JSBSim: rigid body, atmosphere, ground contact, wind and turbulence.
+
+``JsbsimPlant.step(dt_s, rotor_thrust_n, yaw_torque_nm, push_ned_n)`` applies the rotor
+forces, their summed reaction torque and a disturbance force (local NED, at the CG) as
+JSBSim external reactions and advances JSBSim by one 1 ms frame. ``truth()`` returns the
+state in the local NED frame whose origin is the start position on the ground.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import jsbsim
+
+from sim.airframe import Airframe
+from sim.jsbsim_model import FT_PER_M, LBS_PER_N, LBSFT_PER_NM, write_aircraft
+
+PA_PER_PSF = 47.880258889
+KELVIN_PER_RANKINE = 5.0 / 9.0
+G0_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Home: WGS84 latitude/longitude [deg] and ground altitude above mean sea level [m]."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """Steady wind [m/s] toward NED axes, JSBSim MIL-spec turbulence, cosine gusts."""
+
+    steady_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence_wind_at_6m_mps: float = 0.0  # MIL-F-8785C "wind speed at 20 ft"
+    turbulence_severity: int = 0  # 0 = none, 1..7 as JSBSim's milspec severity table
+
+
+class Truth(NamedTuple):
+    """Ground truth at one instant (local NED frame, body FRD, SI units)."""
+
+    time_usec: int
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_mps: tuple[float, float, float]
+    q_wxyz: tuple[float, float, float, float]
+    rates_frd_rad_s: tuple[float, float, float]
+    specific_force_frd_mps2: tuple[float, float, float]
+    accel_ned_mps2: tuple[float, float, float]
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    pressure_pa: float
+    temperature_degc: float
+    on_ground: bool
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """ZYX Euler angles [rad] to the body-to-NED quaternion [w, x, y, z]."""
+    cr, sr = math.cos(roll * 0.5), math.sin(roll * 0.5)
+    cp, sp = math.cos(pitch * 0.5), math.sin(pitch * 0.5)
+    cy, sy = math.cos(yaw * 0.5), math.sin(yaw * 0.5)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+class JsbsimPlant:
+    """JSBSim rigid body driven by rotor forces; see module docstring for the contract."""
+
+    DT_S = 0.001
+
+    def __init__(
+        self,
+        af: Airframe,
+        origin: GeoOrigin | None = None,
+        wind: WindConfig | None = None,
+        seed: int = 0,
+        yaw0_rad: float = 0.0,
+        workdir: Path | None = None,
+    ) -> None:
+        self.af = af
+        self.origin = origin or GeoOrigin()
+        self._tmp = None
+        if workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="monoflight-jsbsim-")
+            workdir = Path(self._tmp.name)
+        write_aircraft(af, workdir)
+        fdm = jsbsim.FGFDMExec(str(workdir))
+        fdm.set_debug_level(0)
+        fdm.set_aircraft_path("aircraft")
+        fdm.set_engine_path("engine")
+        fdm.set_systems_path("systems")
+        if not fdm.load_model(af.name):
+            raise RuntimeError(f"JSBSim refused the generated model for airframe {af.name!r}")
+        fdm.set_dt(self.DT_S)
+        fdm["atmosphere/randomseed"] = int(seed) & 0x7FFFFFFF
+        fdm["simulation/randomseed"] = int(seed) & 0x7FFFFFFF
+        ground_ft = self.origin.alt_m * FT_PER_M
+        fdm["ic/lat-geod-deg"] = self.origin.lat_deg
+        fdm["ic/long-gc-deg"] = self.origin.lon_deg
+        fdm["ic/terrain-elevation-ft"] = ground_ft
+        # Start resting on the skids (spring pre-compressed by the weight).
+        k = af.gear.spring_n_per_m * 4.0
+        rest_m = af.gear.height_below_cg_m - af.mass_kg * G0_MPS2 / k
+        fdm["ic/h-agl-ft"] = rest_m * FT_PER_M
+        fdm["ic/psi-true-deg"] = math.degrees(yaw0_rad)
+        fdm["ic/u-fps"] = 0.0
+        fdm["ic/v-fps"] = 0.0
+        fdm["ic/w-fps"] = 0.0
+        if not fdm.run_ic():
+            raise RuntimeError("JSBSim failed to initialise")
+        self.fdm = fdm
+        self._ground_ft = ground_ft
+        self.set_wind(wind or WindConfig())
+        self._pos0_neu_ft = (
+            fdm["position/from-start-neu-n-ft"],
+            fdm["position/from-start-neu-e-ft"],
+            fdm["position/h-sl-ft"],
+        )
+        n = len(af.rotors)
+        self._rotor_props = [f"external_reactions/rotor{i}/magnitude" for i in range(n)]
+        self.time_usec = 0
+        self._last_vel = (0.0, 0.0, 0.0)
+        self._accel_ned = (0.0, 0.0, 0.0)
+
+    def set_wind(self, wind: WindConfig) -> None:
+        """Set the steady wind and turbulence (may be called at any time)."""
+        fdm = self.fdm
+        n, e, d = wind.steady_ned_mps
+        fdm["atmosphere/wind-north-fps"] = n * FT_PER_M
+        fdm["atmosphere/wind-east-fps"] = e * FT_PER_M
+        fdm["atmosphere/wind-down-fps"] = d * FT_PER_M
+        if wind.turbulence_severity > 0:
+            fdm["atmosphere/turb-type"] = 3  # MIL-F-8785C / MIL-HDBK-1797 Dryden
+            fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = (
+                wind.turbulence_wind_at_6m_mps * FT_PER_M
+            )
+            fdm["atmosphere/turbulence/milspec/severity"] = wind.turbulence_severity
+        else:
+            fdm["atmosphere/turb-type"] = 0
+
+    def gust(self, ned_mps: tuple[float, float, float], rise_s: float, hold_s: float) -> None:
+        """Start a JSBSim cosine gust toward ``ned_mps`` (rise, hold, then decay)."""
+        fdm = self.fdm
+        mag = math.sqrt(sum(c * c for c in ned_mps))
+        if mag <= 0.0:
+            return
+        fdm["atmosphere/cosine-gust/startup-duration-sec"] = rise_s
+        fdm["atmosphere/cosine-gust/steady-duration-sec"] = hold_s
+        fdm["atmosphere/cosine-gust/end-duration-sec"] = rise_s
+        fdm["atmosphere/cosine-gust/magnitude-ft_sec"] = mag * FT_PER_M
+        fdm["atmosphere/cosine-gust/frame"] = 2  # 2 = local NED frame
+        fdm["atmosphere/cosine-gust/X-velocity-ft_sec"] = ned_mps[0] / mag
+        fdm["atmosphere/cosine-gust/Y-velocity-ft_sec"] = ned_mps[1] / mag
+        fdm["atmosphere/cosine-gust/Z-velocity-ft_sec"] = ned_mps[2] / mag
+        fdm["atmosphere/cosine-gust/start"] = 1
+
+    def step(
+        self,
+        rotor_thrust_n: list[float],
+        yaw_torque_nm: float,
+        push_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        """Apply rotor forces [N], summed yaw torque [N m] and a NED push [N]; advance 1 ms."""
+        fdm = self.fdm
+        for prop, f in zip(self._rotor_props, rotor_thrust_n, strict=True):
+            fdm[prop] = f * LBS_PER_N
+        fdm["external_reactions/rotor_yaw/magnitude"] = yaw_torque_nm * LBSFT_PER_NM
+        fdm["external_reactions/push_north/magnitude"] = push_ned_n[0] * LBS_PER_N
+        fdm["external_reactions/push_east/magnitude"] = push_ned_n[1] * LBS_PER_N
+        fdm["external_reactions/push_down/magnitude"] = push_ned_n[2] * LBS_PER_N
+        fdm.run()
+        self.time_usec += 1000
+
+    def truth(self) -> Truth:
+        """The current ground truth (see :class:`Truth`)."""
+        fdm = self.fdm
+        m = 1.0 / FT_PER_M
+        vel = (
+            fdm["velocities/v-north-fps"] * m,
+            fdm["velocities/v-east-fps"] * m,
+            fdm["velocities/v-down-fps"] * m,
+        )
+        lv = self._last_vel
+        inv_dt = 1.0 / self.DT_S
+        self._accel_ned = ((vel[0] - lv[0]) * inv_dt, (vel[1] - lv[1]) * inv_dt,
+                           (vel[2] - lv[2]) * inv_dt)
+        self._last_vel = vel
+        h_ft = fdm["position/h-sl-ft"]
+        pos = (
+            (fdm["position/from-start-neu-n-ft"] - self._pos0_neu_ft[0]) * m,
+            (fdm["position/from-start-neu-e-ft"] - self._pos0_neu_ft[1]) * m,
+            -(h_ft - self._ground_ft) * m,
+        )
+        q = quat_from_euler(fdm["attitude/phi-rad"], fdm["attitude/theta-rad"],
+                            fdm["attitude/psi-rad"])
+        if q[0] < 0.0:  # one hemisphere: JSBSim reports psi in [0, 2 pi)
+            q = (-q[0], -q[1], -q[2], -q[3])
+        return Truth(
+            time_usec=self.time_usec,
+            pos_ned_m=pos,
+            vel_ned_mps=vel,
+            q_wxyz=q,
+            rates_frd_rad_s=(fdm["velocities/p-rad_sec"], fdm["velocities/q-rad_sec"],
+                             fdm["velocities/r-rad_sec"]),
+            specific_force_frd_mps2=(fdm["accelerations/a-pilot-x-ft_sec2"] * m,
+                                     fdm["accelerations/a-pilot-y-ft_sec2"] * m,
+                                     fdm["accelerations/a-pilot-z-ft_sec2"] * m),
+            accel_ned_mps2=self._accel_ned,
+            lat_deg=fdm["position/lat-geod-deg"],
+            lon_deg=fdm["position/long-gc-deg"],
+            alt_msl_m=h_ft * m,
+            pressure_pa=fdm["atmosphere/P-psf"] * PA_PER_PSF,
+            temperature_degc=fdm["atmosphere/T-R"] * KELVIN_PER_RANKINE - 273.15,
+            on_ground=bool(fdm["contact/unit/WOW"] or fdm["contact/unit[1]/WOW"]
+                           or fdm["contact/unit[2]/WOW"] or fdm["contact/unit[3]/WOW"]),
+        )
+
+    def close(self) -> None:
+        """Remove the generated aircraft files."""
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None

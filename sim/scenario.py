@@ -1,0 +1,132 @@
+"""Scenarios: the flight plan, environment and disturbance timeline of one SITL run.
+
+Times: ``arm_at_s`` is sim time; take-off follows arming at once; the hover phase starts
+``settle_s`` after take-off and lasts ``hover_s``; timeline event times ``t_s`` count
+from the start of the hover phase (as the paper's Fig. 10 axes do); landing follows the
+hover phase.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from sim.config import load_validated
+from sim.plant import GeoOrigin, WindConfig
+
+AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """A scripted event: force [N] on a NED axis (impulse or held) or a cosine gust."""
+
+    t_s: float
+    kind: str  # "impulse" | "hold_force" | "gust"
+    axis: int = 0
+    force_n: float = 0.0
+    duration_s: float = 0.0
+    gust_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rise_s: float = 1.0
+    hold_s: float = 0.0
+
+    @property
+    def end_s(self) -> float:
+        """End of the event relative to the hover start [s]."""
+        if self.kind == "gust":
+            return self.t_s + 2 * self.rise_s + self.hold_s
+        return self.t_s + self.duration_s
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One scenario (see module docstring for the time base)."""
+
+    name: str
+    takeoff_alt_m: float
+    hover_s: float
+    seed: int = 0
+    airframe: str = "airframes/pelican.json"
+    world: str = "indoor"
+    home: GeoOrigin = field(default_factory=GeoOrigin)
+    arm_at_s: float = 2.0
+    settle_s: float = 8.0
+    land_timeout_s: float = 30.0
+    wind: WindConfig = field(default_factory=WindConfig)
+    timeline: tuple[Disturbance, ...] = ()
+    description: str = ""
+    source: str = ""
+
+    @property
+    def takeoff_at_s(self) -> float:
+        """Sim time of the take-off command [s]."""
+        return self.arm_at_s + 0.5
+
+    @property
+    def hover_start_s(self) -> float:
+        """Sim time at which the hover phase starts [s]."""
+        return self.takeoff_at_s + self.settle_s
+
+    @property
+    def land_at_s(self) -> float:
+        """Sim time of the land command [s]."""
+        return self.hover_start_s + self.hover_s
+
+    @property
+    def max_sim_time_s(self) -> float:
+        """Hard end of the run [s]."""
+        return self.land_at_s + self.land_timeout_s
+
+    def with_overrides(self, seed: int | None = None, airframe: str | None = None) -> Scenario:
+        """Copy with the command line's ``--seed`` / ``--airframe`` applied."""
+        return replace(
+            self,
+            seed=self.seed if seed is None else seed,
+            airframe=self.airframe if airframe is None else airframe,
+        )
+
+
+def _disturbance(d: dict[str, Any]) -> Disturbance:
+    return Disturbance(
+        t_s=float(d["t_s"]),
+        kind=d["type"],
+        axis=AXIS_INDEX.get(d.get("axis", "x"), 0),
+        force_n=float(d.get("force_n", 0.0)),
+        duration_s=float(d.get("duration_s", 0.0)),
+        gust_ned_mps=tuple(d.get("gust_ned_mps", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+        rise_s=float(d.get("rise_s", 1.0)),
+        hold_s=float(d.get("hold_s", 0.0)),
+    )
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    """Convert a validated scenario document."""
+    wind = data.get("wind", {})
+    turb = wind.get("turbulence", {"wind_at_6m_mps": 0.0, "severity": 0})
+    home = data.get("home")
+    kw: dict[str, Any] = {}
+    for key in ("seed", "airframe", "world", "arm_at_s", "settle_s", "land_timeout_s",
+                "description"):
+        if key in data:
+            kw[key] = data[key]
+    return Scenario(
+        name=data["name"],
+        takeoff_alt_m=float(data["takeoff_alt_m"]),
+        hover_s=float(data["hover_s"]),
+        home=GeoOrigin(**home) if home else GeoOrigin(),
+        wind=WindConfig(
+            steady_ned_mps=tuple(wind.get("steady_ned_mps", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+            turbulence_wind_at_6m_mps=float(turb["wind_at_6m_mps"]),
+            turbulence_severity=int(turb["severity"]),
+        ),
+        timeline=tuple(sorted((_disturbance(d) for d in data.get("timeline", [])),
+                              key=lambda d: d.t_s)),
+        source=source,
+        **kw,
+    )
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario JSON file; raises ``ConfigError`` naming the field."""
+    return scenario_from_dict(load_validated(path, "scenario"), str(path))
