@@ -305,7 +305,8 @@ class SimDaemon:
         arr = np.array(self.records, dtype=np.float64)
         np.savez_compressed(
             path, columns=np.array(TRUTH_COLUMNS), data=arr,
-            parse_errors=np.array(self.parser.bad_packets),
+            parse_errors=np.array(self.parser.bad_packets), wall_s=np.array(self.wall_s),
+            steps=np.array(self.steps), stop_reason=np.array(self.stop_reason),
         )
 
     def close(self) -> None:

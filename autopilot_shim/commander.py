@@ -1,0 +1,208 @@
+"""Commander core: arming, PX4 flight modes, take-off, hold and landing (no I/O).
+
+The commander turns commands into the position command ``p_c`` (paper eq. 15's input)
+that the reference model follows, and says whether the position controller is active.
+Every command returns a :class:`Outcome` with a MAVLink result and, when refused, the
+reason in words (sent as STATUSTEXT by the shell).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+NAN = float("nan")
+Vec3 = tuple[float, float, float]
+
+
+class Result(IntEnum):
+    """MAVLink MAV_RESULT values."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class MainMode(IntEnum):
+    """PX4 main modes (custom_mode bits 16..23)."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class AutoSubMode(IntEnum):
+    """PX4 AUTO sub modes (custom_mode bits 24..31)."""
+
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Result of a command: MAVLink result and a human-readable reason."""
+
+    result: Result
+    text: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """True when the command was accepted."""
+        return self.result == Result.ACCEPTED
+
+
+@dataclass(frozen=True)
+class EstimateStatus:
+    """What the pre-arm checks and land detector need from the estimators."""
+
+    attitude_ok: bool
+    position_ok: bool
+    pos_ned_m: Vec3
+    vel_ned_mps: Vec3
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
+class CommanderParams:
+    """Take-off height [m], landing speed [m/s], auto-disarm delay [s]."""
+
+    takeoff_alt_m: float = 1.4
+    land_speed_mps: float = 0.5
+    disarm_after_land_s: float = 2.0
+    takeoff_done_m: float = 0.1  # within this of the take-off height: take-off complete
+
+
+class Commander:
+    """State machine of arming and modes; ``update(dt_s, est)`` advances it."""
+
+    def __init__(self, params: CommanderParams) -> None:
+        self.p = params
+        self.armed = False
+        self.main_mode = MainMode.POSCTL
+        self.sub_mode = 0
+        self.landed = True
+        self.pos_cmd_ned_m: Vec3 = (NAN, NAN, NAN)
+        self.yaw_sp_rad = NAN
+        self.controller_active = False
+        self.events: list[str] = []  # state changes, drained by the shell as STATUSTEXT
+        self._landed_for_s = 0.0
+        self._touchdown_s = 0.0
+        self._ground_z_m = 0.0
+
+    # -- commands ---------------------------------------------------------------------
+    def arm(self, est: EstimateStatus) -> Outcome:
+        """Arm if the pre-arm checks pass (attitude converged, position estimate valid)."""
+        if self.armed:
+            return Outcome(Result.ACCEPTED, "already armed")
+        if not est.attitude_ok:
+            return Outcome(Result.DENIED, "Arming denied: attitude estimate not converged")
+        if not est.position_ok:
+            return Outcome(Result.DENIED, "Arming denied: no valid position estimate")
+        self.armed = True
+        self.landed = True
+        self._ground_z_m = est.pos_ned_m[2]
+        self._landed_for_s = 0.0
+        self.controller_active = False
+        self.pos_cmd_ned_m = est.pos_ned_m
+        self.yaw_sp_rad = est.yaw_rad
+        self.events.append("Armed")
+        return Outcome(Result.ACCEPTED)
+
+    def disarm(self, force: bool = False) -> Outcome:
+        """Disarm; refused in flight unless forced (PX4's 21196 magic is the shell's job)."""
+        if not self.armed:
+            return Outcome(Result.ACCEPTED, "already disarmed")
+        if not self.landed and not force:
+            return Outcome(Result.DENIED, "Disarming denied: not landed")
+        self._disarm("Disarmed")
+        return Outcome(Result.ACCEPTED)
+
+    def takeoff(self, est: EstimateStatus, alt_rel_m: float = NAN) -> Outcome:
+        """Climb to ``alt_rel_m`` above the arming point (NaN: the take-off parameter)."""
+        if not self.armed:
+            return Outcome(Result.DENIED, "Takeoff denied: disarmed")
+        if not est.position_ok:
+            return Outcome(Result.DENIED, "Takeoff denied: no valid position estimate")
+        alt = self.p.takeoff_alt_m if math.isnan(alt_rel_m) else alt_rel_m
+        if not (0.3 <= alt <= 100.0):
+            return Outcome(Result.DENIED, f"Takeoff denied: altitude {alt:.1f} m out of range")
+        x, y, _ = est.pos_ned_m
+        self.pos_cmd_ned_m = (x, y, self._ground_z_m - alt)
+        self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.TAKEOFF
+        self.controller_active = True
+        self.landed = False
+        self.events.append(f"Takeoff to {alt:.2f} m")
+        return Outcome(Result.ACCEPTED)
+
+    def land(self) -> Outcome:
+        """Descend at the landing speed where the vehicle is, then disarm on touchdown."""
+        if not self.armed or self.landed:
+            return Outcome(Result.DENIED, "Land denied: not flying")
+        self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LAND
+        self._touchdown_s = 0.0
+        self.events.append("Landing")
+        return Outcome(Result.ACCEPTED)
+
+    def hold(self, pos_ned_m: Vec3) -> Outcome:
+        """Hold (AUTO.LOITER) at ``pos_ned_m``; NaN components keep the current command."""
+        if not self.armed or self.landed:
+            return Outcome(Result.DENIED, "Hold denied: not flying")
+        c = self.pos_cmd_ned_m
+        self.pos_cmd_ned_m = tuple(  # type: ignore[assignment]
+            c[i] if math.isnan(pos_ned_m[i]) else pos_ned_m[i] for i in range(3))
+        self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
+        return Outcome(Result.ACCEPTED)
+
+    # -- time ------------------------------------------------------------------------
+    def update(self, dt_s: float, est: EstimateStatus, ref_pos_ned_m: Vec3) -> None:
+        """Advance take-off completion, the landing descent, land detection, auto-disarm."""
+        if not self.armed:
+            return
+        if self.sub_mode == AutoSubMode.TAKEOFF and self.main_mode == MainMode.AUTO:
+            if abs(est.pos_ned_m[2] - self.pos_cmd_ned_m[2]) < self.p.takeoff_done_m:
+                self.sub_mode = AutoSubMode.LOITER
+                self.events.append("Takeoff complete, holding")
+        elif self.sub_mode == AutoSubMode.LAND and self.main_mode == MainMode.AUTO:
+            # Keep the command a fixed distance below the reference: a constant-speed descent
+            # through the reference model, which ends when the ground stops the vehicle.
+            x, y, _ = self.pos_cmd_ned_m
+            self.pos_cmd_ned_m = (x, y, ref_pos_ned_m[2] + self.p.land_speed_mps * 0.8)
+            descending = est.vel_ned_mps[2] > 0.1 * self.p.land_speed_mps
+            near_ground = est.pos_ned_m[2] > self._ground_z_m - 0.25
+            if near_ground and not descending:
+                self._touchdown_s += dt_s
+            else:
+                self._touchdown_s = 0.0
+            if self._touchdown_s > 0.5 and not self.landed:
+                self.landed = True
+                self.controller_active = False
+                self._landed_for_s = 0.0
+                self.events.append("Landing detected")
+        if self.landed and self.p.disarm_after_land_s > 0 and self.main_mode == MainMode.AUTO:
+            self._landed_for_s += dt_s
+            if self._landed_for_s >= self.p.disarm_after_land_s:
+                self._disarm("Disarmed after landing")
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self.controller_active = False
+        self.landed = True
+        self.main_mode, self.sub_mode = MainMode.POSCTL, 0
+        self.pos_cmd_ned_m = (NAN, NAN, NAN)
+        self.events.append(why)
+
+    @property
+    def custom_mode(self) -> int:
+        """PX4's HEARTBEAT custom_mode: main_mode << 16 | sub_mode << 24."""
+        return (int(self.main_mode) << 16) | (int(self.sub_mode) << 24)

@@ -1,0 +1,412 @@
+"""The autopilot process: PX4 simulator link (TCP 4560), onboard and GCS links (UDP).
+
+Like PX4 SITL, the autopilot connects to the simulator's TCP 4560 and answers every
+HIL_SENSOR with one HIL_ACTUATOR_CONTROLS (lockstep); it binds UDP 14580 for the
+onboard/API link (sending to 14540, where MAVSDK listens) and UDP 18570 for the GCS link
+(sending to 14550), and answers whoever talks to it on either. Every packet it sends or
+receives, on every link, goes to the .tlog.
+
+Answer latency: with ``pipeline`` on (the default), each HIL_SENSOR is answered at once
+with the motor outputs computed from the previous sample, and this sample is processed
+while the sim steps: a fixed one-sample (1 ms) compute latency, like a flight controller
+whose output timer latches the last result. Sim and autopilot then compute in parallel
+on two cores; the loop stays in lockstep and deterministic. ``--no-pipeline`` answers
+each sample with outputs computed from that same sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+
+from autopilot_shim.commander import Outcome, Result
+from autopilot_shim.flight import FlightCore, SensorInput
+from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
+from autopilot_shim.params import ParamError, load_params
+
+log = logging.getLogger("autopilot")
+
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
+HIL_MAG_BITS = 0b111 << 6
+HIL_BARO_BIT = 1 << 9
+
+
+class LinkError(RuntimeError):
+    """The simulator link could not be opened or was lost."""
+
+
+@dataclass
+class UdpLink:
+    """One UDP MAVLink link: a bound socket, a default remote, and the peers seen."""
+
+    name: str
+    sock: socket.socket
+    remotes: list[tuple[str, int]]
+    parser: Parser = field(default_factory=Parser)
+    received: int = 0
+
+    def add_peer(self, addr: tuple[str, int]) -> None:
+        if addr not in self.remotes:
+            self.remotes.append(addr)
+            log.info("%s link: peer %s:%d", self.name, addr[0], addr[1])
+
+
+def _hostport(s: str) -> tuple[str, int]:
+    host, port = s.rsplit(":", 1)
+    return host, int(port)
+
+
+class ShimDaemon:
+    """Socket shell around :class:`FlightCore` (see module docstring)."""
+
+    def __init__(
+        self,
+        core: FlightCore,
+        sim_addr: tuple[str, int] = ("127.0.0.1", 4560),
+        onboard_bind: tuple[str, int] = ("127.0.0.1", 14580),
+        onboard_remote: tuple[str, int] = ("127.0.0.1", 14540),
+        gcs_bind: tuple[str, int] = ("127.0.0.1", 18570),
+        gcs_remote: tuple[str, int] = ("127.0.0.1", 14550),
+        tlog: TlogWriter | None = None,
+        pipeline: bool = True,
+    ) -> None:
+        self.core = core
+        self.sim_addr = sim_addr
+        p = core.params
+        self.sysid = p.get_int("MAV_SYS_ID")
+        self.compid = p.get_int("MAV_COMP_ID")
+        self.enc = Encoder(self.sysid, self.compid)
+        self.tlog = tlog
+        self.pipeline = pipeline
+        self.links = [self._udp("onboard", onboard_bind, onboard_remote),
+                      self._udp("gcs", gcs_bind, gcs_remote)]
+        self.hil_parser = Parser()
+        self.time_usec = 0
+        self.ticks = 0
+        self.vision_accepted = 0
+        self.vision_rejected = 0
+        self._next = {"hb": 0, "att": 0, "pos": 0, "tgt": 0, "ext": 0}
+        self._period = {"hb": 1_000_000, "att": 20_000, "pos": 20_000, "tgt": 20_000,
+                        "ext": 200_000}
+
+    @staticmethod
+    def _udp(name: str, bind: tuple[str, int], remote: tuple[str, int]) -> UdpLink:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(bind)
+        s.setblocking(False)
+        return UdpLink(name, s, [remote])
+
+    # -- links ------------------------------------------------------------------------
+    def connect(self, timeout_s: float = 60.0) -> None:
+        """Connect to the simulator (retrying until it listens)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.hil = socket.create_connection(self.sim_addr, timeout=2.0)
+                break
+            except OSError as exc:
+                if time.monotonic() > deadline:
+                    raise LinkError(f"no simulator at {self.sim_addr[0]}:{self.sim_addr[1]}: "
+                                    f"{exc}") from None
+                time.sleep(0.05)
+        self.hil.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.hil.setblocking(False)
+        log.info("connected to simulator at %s:%d", *self.sim_addr)
+
+    def _log(self, packet: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(self.time_usec, packet)
+
+    def send(self, msg: mavlink.MAVLink_message, link: UdpLink | None = None) -> None:
+        """Send ``msg`` on one link (or every UDP link) and log it."""
+        pkt = self.enc.pack(msg)
+        self._log(pkt)
+        for ln in ([link] if link else self.links):
+            for addr in ln.remotes:
+                try:
+                    ln.sock.sendto(pkt, addr)
+                except OSError:
+                    pass  # nobody listening there (yet): UDP, fire and forget
+
+    def poll_udp(self) -> None:
+        """Handle everything queued on the UDP links."""
+        for ln in self.links:
+            while True:
+                try:
+                    data, addr = ln.sock.recvfrom(65536)
+                except BlockingIOError:
+                    break
+                except OSError:
+                    break
+                ln.add_peer(addr)
+                for m in ln.parser.feed(data):
+                    ln.received += 1
+                    self._log(m.get_msgbuf())
+                    self.handle(m, ln)
+
+    # -- incoming ---------------------------------------------------------------------
+    def handle(self, m: mavlink.MAVLink_message, link: UdpLink) -> None:
+        """Dispatch one message from a UDP link."""
+        mid = m.get_msgid()
+        if mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
+            ok = self.core.position_input(int(m.usec), (m.x, m.y, m.z), int(m.reset_counter))
+            if ok:
+                self.vision_accepted += 1
+            else:
+                self.vision_rejected += 1
+        elif mid in (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT):
+            if m.target_system not in (0, self.sysid) or m.target_component not in (
+                    0, self.compid):
+                return
+            out = self.command(m)
+            self.send(mavlink.MAVLink_command_ack_message(
+                m.command, int(out.result), 0, 0, m.get_srcSystem(), m.get_srcComponent()),
+                link)
+            if out.text and not out.ok:
+                self.statustext(out.text, severity=4)
+
+    def command(self, m: mavlink.MAVLink_message) -> Outcome:
+        """Execute one COMMAND_LONG / COMMAND_INT."""
+        core = self.core
+        cmd = core.commander
+        c = m.command
+        if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if m.param1 >= 0.5:
+                return cmd.arm(core.status())
+            return cmd.disarm(force=int(round(m.param2)) == 21196)
+        if c == mavlink.MAV_CMD_NAV_TAKEOFF:
+            alt = m.param7 if mid_is_long(m) else m.z
+            home_alt = core.params["NAV_HOME_ALT"]
+            rel = (alt - home_alt) if math.isfinite(alt) else math.nan
+            return cmd.takeoff(core.status(), rel)
+        if c == mavlink.MAV_CMD_NAV_LAND:
+            return cmd.land()
+        if c == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            return self.request_message(int(m.param1))
+        return Outcome(Result.UNSUPPORTED, f"Command {c} not supported")
+
+    def request_message(self, msgid: int) -> Outcome:
+        """MAV_CMD_REQUEST_MESSAGE for the messages this shell can produce."""
+        producers = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.local_position,
+        }
+        f = producers.get(msgid)
+        if f is None:
+            return Outcome(Result.UNSUPPORTED, f"Message {msgid} cannot be requested")
+        f()
+        return Outcome(Result.ACCEPTED)
+
+    # -- outgoing ---------------------------------------------------------------------
+    def statustext(self, text: str, severity: int = 6) -> None:
+        """STATUSTEXT on every link (severity 6 = INFO, 4 = WARNING)."""
+        self.send(mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0))
+
+    def heartbeat(self) -> None:
+        """PX4-style HEARTBEAT."""
+        cmd = self.core.commander
+        base = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+                | MAV_MODE_FLAG_GUIDED_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+        if cmd.armed:
+            base |= MAV_MODE_FLAG_SAFETY_ARMED
+        state = (mavlink.MAV_STATE_ACTIVE if cmd.armed else mavlink.MAV_STATE_STANDBY)
+        self.send(mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, cmd.custom_mode,
+            state, 3))
+
+    def extended_sys_state(self) -> None:
+        """EXTENDED_SYS_STATE with the landed state."""
+        cmd = self.core.commander
+        if cmd.landed:
+            ls = mavlink.MAV_LANDED_STATE_ON_GROUND
+        elif cmd.sub_mode == 2:
+            ls = mavlink.MAV_LANDED_STATE_TAKEOFF
+        elif cmd.sub_mode == 6:
+            ls = mavlink.MAV_LANDED_STATE_LANDING
+        else:
+            ls = mavlink.MAV_LANDED_STATE_IN_AIR
+        self.send(mavlink.MAVLink_extended_sys_state_message(
+            mavlink.MAV_VTOL_STATE_MC, ls))
+
+    def local_position(self) -> None:
+        """LOCAL_POSITION_NED from the observer."""
+        o = self.core.obs
+        p, v = o.pos_ned_m, o.vel_ned_mps
+        self.send(mavlink.MAVLink_local_position_ned_message(
+            self.time_usec // 1000, p[0], p[1], p[2], v[0], v[1], v[2]))
+
+    def _telemetry(self) -> None:
+        t = self.time_usec
+        nx = self._next
+        if t < min(nx.values()):
+            return
+        per = self._period
+        core = self.core
+        if t >= nx["hb"]:
+            nx["hb"] = t + per["hb"]
+            self.heartbeat()
+        if t >= nx["att"]:
+            nx["att"] = t + per["att"]
+            w = core.att.rates_frd_rad_s
+            self.send(mavlink.MAVLink_attitude_quaternion_message(
+                t // 1000, *core.att.q_wxyz, w[0], w[1], w[2], [0.0] * 4))
+        if t >= nx["pos"]:
+            nx["pos"] = t + per["pos"]
+            self.local_position()
+        if t >= nx["tgt"]:
+            nx["tgt"] = t + per["tgt"]
+            r = core.last_ref
+            pc = core.commander.pos_cmd_ned_m
+            a = r.acc_ned_mps2 if r else (math.nan,) * 3
+            v = r.vel_ned_mps if r else (math.nan,) * 3
+            self.send(mavlink.MAVLink_position_target_local_ned_message(
+                t // 1000, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1100_0000_0000,
+                pc[0], pc[1], pc[2], v[0], v[1], v[2], a[0], a[1], a[2],
+                core.commander.yaw_sp_rad, 0.0))
+        if t >= nx["ext"]:
+            nx["ext"] = t + per["ext"]
+            self.extended_sys_state()
+
+    def _actuators(self) -> bytes:
+        motors = self.core.motors
+        controls = list(motors) + [0.0] * (16 - len(motors))
+        mode = MAV_MODE_FLAG_SAFETY_ARMED if self.core.commander.armed else 0
+        pkt = self.enc.pack(mavlink.MAVLink_hil_actuator_controls_message(
+            self.time_usec, controls, mode, 0))
+        self._log(pkt)
+        return pkt
+
+    # -- main loop --------------------------------------------------------------------
+    def _on_sensor(self, m: mavlink.MAVLink_message) -> None:
+        self.time_usec = int(m.time_usec)
+        self.poll_udp()  # whatever arrived before this sample applies before this tick
+        s = SensorInput(
+            time_usec=self.time_usec,
+            accel_frd_mps2=(m.xacc, m.yacc, m.zacc),
+            gyro_frd_rad_s=(m.xgyro, m.ygyro, m.zgyro),
+            mag_frd_gauss=(m.xmag, m.ymag, m.zmag),
+            mag_new=bool(m.fields_updated & HIL_MAG_BITS),
+            pressure_alt_m=m.pressure_alt,
+            baro_new=bool(m.fields_updated & HIL_BARO_BIT),
+        )
+        if self.pipeline:
+            self.hil.sendall(self._actuators())
+            self.core.tick(s)
+        else:
+            self.core.tick(s)
+            self.hil.sendall(self._actuators())
+        self.ticks += 1
+        cmd = self.core.commander
+        while cmd.events:
+            self.statustext(cmd.events.pop(0))
+        self._telemetry()
+
+    def run(self) -> None:
+        """Serve until the simulator closes the link."""
+        hil = self.hil
+        parser = self.hil_parser
+        spins = 0
+        while True:
+            try:
+                data = hil.recv(65536)
+            except BlockingIOError:
+                spins += 1
+                if spins & 7 == 0:
+                    self.poll_udp()
+                if spins > 50000:
+                    time.sleep(0.0005)  # the sim is paused or slow: stop burning the core
+                continue
+            spins = 0
+            if not data:
+                log.info("simulator closed the link after %d ticks", self.ticks)
+                return
+            for m in parser.feed(data):
+                self._log(m.get_msgbuf())
+                mid = m.get_msgid()
+                if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+                    hil.setblocking(True)
+                    self._on_sensor(m)
+                    hil.setblocking(False)
+
+    def close(self) -> None:
+        """Close sockets and the log."""
+        for ln in self.links:
+            ln.sock.close()
+        if getattr(self, "hil", None) is not None:
+            self.hil.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+
+def mid_is_long(m: mavlink.MAVLink_message) -> bool:
+    """True for COMMAND_LONG (param7 altitude), False for COMMAND_INT (z altitude)."""
+    return bool(m.get_msgid() == mavlink.MAVLINK_MSG_ID_COMMAND_LONG)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface of ``python -m autopilot_shim``."""
+    p = argparse.ArgumentParser(prog="python -m autopilot_shim", description=__doc__.split("\n")[0])
+    p.add_argument("--params", action="append", default=[],
+                   help="parameter file (JSON object NAME: value); may repeat, later wins")
+    p.add_argument("--sim", default="127.0.0.1:4560", help="simulator TCP address")
+    p.add_argument("--onboard-bind", default="127.0.0.1:14580")
+    p.add_argument("--onboard-remote", default="127.0.0.1:14540")
+    p.add_argument("--gcs-bind", default="127.0.0.1:18570")
+    p.add_argument("--gcs-remote", default="127.0.0.1:14550")
+    p.add_argument("--tlog", default=None, help="record every packet to this .tlog")
+    p.add_argument("--tlog-base-usec", type=int, default=None,
+                   help="tlog time base [us since epoch] (default: now)")
+    p.add_argument("--no-pipeline", action="store_true",
+                   help="answer each HIL_SENSOR with outputs from that same sample")
+    p.add_argument("--connect-timeout", type=float, default=60.0)
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m autopilot_shim``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="autopilot: %(message)s", stream=sys.stderr)
+    try:
+        params = load_params(*args.params)
+    except ParamError as exc:
+        print(f"autopilot: error: {exc}", file=sys.stderr)
+        return 2
+    core = FlightCore(params)
+    base = args.tlog_base_usec if args.tlog_base_usec is not None else int(time.time() * 1e6)
+    tlog = TlogWriter(args.tlog, base) if args.tlog else None
+    try:
+        d = ShimDaemon(core, _hostport(args.sim), _hostport(args.onboard_bind),
+                       _hostport(args.onboard_remote), _hostport(args.gcs_bind),
+                       _hostport(args.gcs_remote), tlog, pipeline=not args.no_pipeline)
+    except OSError as exc:
+        print(f"autopilot: error: cannot bind the MAVLink links: {exc}", file=sys.stderr)
+        return 2
+    print("autopilot: ready", flush=True)
+    try:
+        d.connect(args.connect_timeout)
+        d.run()
+    except LinkError as exc:
+        print(f"autopilot: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        d.close()
+        log.info("ticks %d, vision accepted %d rejected %d, bad packets: hil %d, %s",
+                 d.ticks, d.vision_accepted, d.vision_rejected, d.hil_parser.bad_packets,
+                 ", ".join(f"{ln.name} {ln.parser.bad_packets}" for ln in d.links))
+    return 0
+

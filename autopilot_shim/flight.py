@@ -1,0 +1,191 @@
+"""The 1 kHz flight core: estimators, observer, reference model, NDI, attitude loop, mixer.
+
+``FlightCore.tick(sample)`` takes one HIL_SENSOR worth of IMU/mag/baro data and returns
+the motor commands in [0, 1]; ``position_input(...)`` hands it a position measurement
+(VISION_POSITION_ESTIMATE) stamped with its capture time. No I/O: the daemon feeds it.
+
+Data flow per tick (paper Fig. 5):
+  gyro/accel/mag -> AttitudeEstimator -> q
+  accel, q -> a_world = R(q) f + g e3 (eq. 1) -> PositionObserver (eq. 7-10) -> p, v
+  Commander -> p_c -> ReferenceModel (eq. 15) -> p_R, v_R, a_R
+  (p_R, v_R, a_R, p, v) -> error controller (eq. 16) + NDI (eq. 11-14) -> q_sp, T
+  (q, q_sp, rates) -> AttitudeController -> torque -> Mixer -> motor commands
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot_shim.attitude_control import AttitudeController, AttitudeControlParams
+from autopilot_shim.attitude_estimator import AttitudeEstimator, MahonyParams
+from autopilot_shim.commander import Commander, CommanderParams, EstimateStatus
+from autopilot_shim.mixer import Mixer, Rotor
+from autopilot_shim.ndi import NdiController, NdiParams
+from autopilot_shim.observer import ObserverParams, PositionObserver
+from autopilot_shim.params import ParamStore
+from autopilot_shim.quat import quat_yaw, rotate_body_to_world
+from autopilot_shim.reference_model import ReferenceModel, ReferenceModelParams, RefState
+
+G_MPS2 = 9.80665
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SensorInput:
+    """One HIL_SENSOR sample (body FRD, SI units; mag only valid when ``mag_new``)."""
+
+    time_usec: int
+    accel_frd_mps2: Vec3
+    gyro_frd_rad_s: Vec3
+    mag_frd_gauss: Vec3
+    mag_new: bool
+    pressure_alt_m: float
+    baro_new: bool
+
+
+def _deg(p: ParamStore, name: str) -> float:
+    return math.radians(p[name])
+
+
+def mahony_params(p: ParamStore) -> MahonyParams:
+    """Attitude estimator parameters from ATT_*."""
+    return MahonyParams(kp=p["ATT_W_ACC"], ki=p["ATT_W_GYRO_BIAS"], mag_kp=p["ATT_W_MAG"])
+
+
+def observer_params(p: ParamStore) -> ObserverParams:
+    """Observer parameters from OBS_*."""
+    return ObserverParams(
+        poles_xy_rad_s=(p["OBS_XY_P1"], p["OBS_XY_P2"], p["OBS_XY_P3"]),
+        poles_z_rad_s=(p["OBS_Z_P1"], p["OBS_Z_P2"], p["OBS_Z_P3"]),
+        timeout_s=p["OBS_TIMEOUT"],
+        delay_compensation=bool(p.get_int("OBS_DELAY_COMP")),
+    )
+
+
+def reference_params(p: ParamStore) -> ReferenceModelParams:
+    """Reference model parameters from MPC_REF_*, MPC_ACC_*, MPC_*_VEL_MAX."""
+    return ReferenceModelParams(
+        omega0_rad_s=p["MPC_REF_W0"], zeta=p["MPC_REF_ZETA"],
+        acc_max_xy_mps2=p["MPC_ACC_HOR_MAX"], acc_max_z_mps2=p["MPC_ACC_VERT_MAX"],
+        vel_max_xy_mps=p["MPC_XY_VEL_MAX"], vel_max_z_mps=p["MPC_Z_VEL_MAX"],
+    )
+
+
+def max_thrust_n(p: ParamStore) -> float:
+    """Sum of the rotors' full-command thrust [N]."""
+    return sum(p[f"CA_ROTOR{i}_CT"] for i in range(p.get_int("CA_ROTOR_COUNT")))
+
+
+def ndi_params(p: ParamStore) -> NdiParams:
+    """NDI and error-controller parameters from MPC_* and VEH_MASS_KG."""
+    tmax = max_thrust_n(p)
+    return NdiParams(
+        mass_kg=p["VEH_MASS_KG"], kp_xy=p["MPC_XY_P"], kd_xy=p["MPC_XY_VEL_P"],
+        kp_z=p["MPC_Z_P"], kd_z=p["MPC_Z_VEL_P"], tilt_max_rad=_deg(p, "MPC_TILTMAX_AIR"),
+        thrust_min_n=p["MPC_THR_MIN"] * tmax, thrust_max_n=p["MPC_THR_MAX"] * tmax,
+    )
+
+
+def attitude_params(p: ParamStore) -> AttitudeControlParams:
+    """Attitude and rate loop parameters from MC_* and VEH_I*."""
+    return AttitudeControlParams(
+        roll_p=p["MC_ROLL_P"], pitch_p=p["MC_PITCH_P"], yaw_p=p["MC_YAW_P"],
+        rollrate_p=p["MC_ROLLRATE_P"], rollrate_i=p["MC_ROLLRATE_I"],
+        rollrate_d=p["MC_ROLLRATE_D"],
+        pitchrate_p=p["MC_PITCHRATE_P"], pitchrate_i=p["MC_PITCHRATE_I"],
+        pitchrate_d=p["MC_PITCHRATE_D"],
+        yawrate_p=p["MC_YAWRATE_P"], yawrate_i=p["MC_YAWRATE_I"], yawrate_d=p["MC_YAWRATE_D"],
+        int_lim=p["MC_RATE_INT_LIM"],
+        rate_max_rad_s=(_deg(p, "MC_ROLLRATE_MAX"), _deg(p, "MC_ROLLRATE_MAX"),
+                        _deg(p, "MC_YAWRATE_MAX")),
+        ixx_kgm2=p["VEH_IXX"], iyy_kgm2=p["VEH_IYY"], izz_kgm2=p["VEH_IZZ"],
+    )
+
+
+def mixer_from_params(p: ParamStore) -> Mixer:
+    """Mixer from PX4's CA_ROTORn_* geometry."""
+    rotors = [Rotor(px_m=p[f"CA_ROTOR{i}_PX"], py_m=p[f"CA_ROTOR{i}_PY"],
+                    km_m=p[f"CA_ROTOR{i}_KM"], ct_n=p[f"CA_ROTOR{i}_CT"])
+              for i in range(p.get_int("CA_ROTOR_COUNT"))]
+    return Mixer(rotors, thr_mdl_fac=p["THR_MDL_FAC"])
+
+
+class FlightCore:
+    """Everything the flight controller computes at 1 kHz (see module docstring)."""
+
+    def __init__(self, params: ParamStore) -> None:
+        self.params = params
+        self.att = AttitudeEstimator(mahony_params(params))
+        self.obs = PositionObserver(observer_params(params))
+        self.ref = ReferenceModel(reference_params(params))
+        self.ndi = NdiController(ndi_params(params))
+        self.attctl = AttitudeController(attitude_params(params))
+        self.mixer = mixer_from_params(params)
+        self.commander = Commander(CommanderParams(
+            takeoff_alt_m=params["MIS_TAKEOFF_ALT"], land_speed_mps=params["MPC_LAND_SPEED"],
+            disarm_after_land_s=params["COM_DISARM_LAND"]))
+        self.n_motors = len(self.mixer.rotors)
+        self.motors: tuple[float, ...] = (0.0,) * self.n_motors
+        self.time_usec = 0
+        self.last_ref: RefState | None = None
+        self.last_thrust_n = 0.0
+        self.last_q_sp: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+        self.accel_ned_mps2: Vec3 = (0.0, 0.0, 0.0)
+        self.pressure_alt_m = math.nan
+        self._was_active = False
+
+    def status(self) -> EstimateStatus:
+        """Estimator health and state for the commander's checks."""
+        return EstimateStatus(
+            attitude_ok=self.att.converged,
+            position_ok=self.obs.valid and not self.obs.coasting,
+            pos_ned_m=self.obs.pos_ned_m,
+            vel_ned_mps=self.obs.vel_ned_mps,
+            yaw_rad=quat_yaw(self.att.q_wxyz),
+        )
+
+    def position_input(self, capture_time_usec: int, pos_ned_m: Vec3, reset_counter: int
+                       ) -> bool:
+        """A position measurement (vision or mocap) captured at ``capture_time_usec``."""
+        return self.obs.add_position(capture_time_usec, pos_ned_m, reset_counter)
+
+    def tick(self, s: SensorInput) -> tuple[float, ...]:
+        """One 1 kHz step; returns motor commands in [0, 1] (all 0 when disarmed)."""
+        dt = (s.time_usec - self.time_usec) * 1e-6 if self.time_usec else 0.001
+        if not (0.0 < dt < 0.1):
+            dt = 0.001
+        self.time_usec = s.time_usec
+        if s.baro_new:
+            self.pressure_alt_m = s.pressure_alt_m
+        att = self.att
+        att.update(dt, s.gyro_frd_rad_s, s.accel_frd_mps2, s.mag_frd_gauss if s.mag_new else None)
+        q = att.q_wxyz
+        # Eq. 1: specific force rotated into the world frame plus gravity.
+        f = rotate_body_to_world(q, s.accel_frd_mps2)
+        a_w = (f[0], f[1], f[2] + G_MPS2)
+        self.accel_ned_mps2 = a_w
+        obs = self.obs
+        obs.predict(dt, s.time_usec, a_w)
+        cmd = self.commander
+        active = cmd.armed and cmd.controller_active
+        if active and not self._was_active:
+            self.ref.reset(obs.pos_ned_m, obs.vel_ned_mps)
+            self.attctl.reset_integrators()
+        self._was_active = active
+        if not active:
+            if self.last_ref is not None:
+                cmd.update(dt, self.status(), self.last_ref.pos_ned_m)
+            self.motors = (0.0,) * self.n_motors
+            return self.motors
+        ref = self.ref.update(dt, cmd.pos_cmd_ned_m)
+        self.last_ref = ref
+        sp = self.ndi.update(dt, ref, obs.pos_ned_m, obs.vel_ned_mps, cmd.yaw_sp_rad)
+        self.last_thrust_n = sp.thrust_n
+        self.last_q_sp = sp.q_wxyz
+        torque = self.attctl.update(dt, q, sp.q_wxyz, att.rates_frd_rad_s)
+        self.motors = self.mixer.mix(sp.thrust_n, torque)
+        cmd.update(dt, self.status(), ref.pos_ned_m)
+        if not cmd.armed or not cmd.controller_active:
+            self.motors = (0.0,) * self.n_motors
+        return self.motors

@@ -1,0 +1,93 @@
+"""pymavlink plumbing for the autopilot: encoder, parser, and the .tlog recorder."""
+
+from __future__ import annotations
+
+import os
+import struct
+from pathlib import Path
+from typing import BinaryIO
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+__all__ = ["mavlink", "Encoder", "Parser", "TlogWriter"]
+
+
+class Encoder:
+    """Packs messages with a running sequence number; ``pack(msg) -> bytes``."""
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        self._out: list[bytes] = []
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=compid)
+
+    def write(self, data: bytes) -> None:  # called by pymavlink's send()
+        self._out.append(data)
+
+    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        """Serialise ``msg`` (advancing the sequence number) and return the bytes."""
+        self.mav.send(msg)
+        return self._out.pop()
+
+
+class Parser:
+    """Incremental parser for one link; bad CRCs and garbage are dropped and counted."""
+
+    def __init__(self) -> None:
+        self.mav = mavlink.MAVLink(None)
+        self.mav.robust_parsing = True
+        self.bad_packets = 0
+
+    def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Parse ``data``; returns the complete, valid messages in it."""
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            self.bad_packets += 1
+            return []
+        good = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.bad_packets += 1
+            else:
+                good.append(m)
+        return good
+
+
+class TlogWriter:
+    """pymavlink's .tlog format: each packet preceded by a big-endian uint64 time [us].
+
+    Times are ``base_usec`` plus sim time, so a log of a run is the same every time
+    for a fixed ``base_usec``; tools that show wall-clock dates see the base date.
+    """
+
+    FLUSH_BYTES = 1 << 16
+
+    def __init__(self, path: str | Path, base_usec: int) -> None:
+        self._f: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._base = base_usec
+        self._buf: list[bytes] = []
+        self._n = 0
+        self.packets = 0
+
+    def write(self, time_usec: int, packet: bytes) -> None:
+        """Record one raw MAVLink packet seen at sim time ``time_usec``."""
+        self._buf.append(struct.pack(">Q", self._base + time_usec))
+        self._buf.append(packet)
+        self._n += 8 + len(packet)
+        self.packets += 1
+        if self._n >= self.FLUSH_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write buffered records to the file."""
+        if self._buf:
+            self._f.write(b"".join(self._buf))
+            self._buf.clear()
+            self._n = 0
+        self._f.flush()
+
+    def close(self) -> None:
+        """Flush and close."""
+        self.flush()
+        self._f.close()

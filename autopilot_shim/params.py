@@ -1,0 +1,204 @@
+"""Autopilot parameters: typed, prefixed, documented, as PX4 names them.
+
+The table :data:`PARAMS` is the single definition of every parameter (name, default,
+range, unit, meaning). A parameter file is a JSON object ``{"NAME": value}`` that
+overrides defaults; it is validated against the JSON Schema generated from the table, so
+a bad file is refused with the file, the parameter and the rule in the message. The same
+store serves the MAVLink parameter protocol (issue 3) and the cores' frozen parameter
+dataclasses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+
+MAX_ROTORS = 8
+
+
+class ParamError(ValueError):
+    """An invalid parameter file or value; the message names the parameter and rule."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: default, closed range [lo, hi], unit and description."""
+
+    name: str
+    default: float
+    lo: float
+    hi: float
+    unit: str
+    doc: str
+    is_int: bool = False
+
+
+def _p(name: str, default: float, lo: float, hi: float, unit: str, doc: str,
+       is_int: bool = False) -> Param:
+    return Param(name, default, lo, hi, unit, doc, is_int)
+
+
+_TABLE: list[Param] = [
+    # System
+    _p("MAV_SYS_ID", 1, 1, 250, "", "MAVLink system id of this vehicle", True),
+    _p("MAV_COMP_ID", 1, 1, 250, "", "MAVLink component id of the autopilot", True),
+    # Attitude estimator (Mahony complementary filter)
+    _p("ATT_W_ACC", 0.4, 0.0, 10.0, "1/s", "Accelerometer correction gain (tilt)"),
+    _p("ATT_W_MAG", 0.3, 0.0, 10.0, "1/s", "Magnetometer correction gain (heading only)"),
+    _p("ATT_W_GYRO_BIAS", 0.02, 0.0, 1.0, "1/s^2", "Gyro bias estimation gain"),
+    # Position observer, paper eq. 7-10
+    _p("OBS_XY_P1", -4.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 1"),
+    _p("OBS_XY_P2", -5.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 2"),
+    _p("OBS_XY_P3", -6.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 3"),
+    _p("OBS_Z_P1", -5.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 1"),
+    _p("OBS_Z_P2", -6.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 2"),
+    _p("OBS_Z_P3", -7.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 3"),
+    _p("OBS_TIMEOUT", 0.5, 0.05, 10.0, "s", "No position input for this long: coast (hold)"),
+    _p("OBS_DELAY_COMP", 1, 0, 1, "", "Apply position input at its capture time (1) or on "
+       "arrival (0)", True),
+    # Reference model, paper eq. 15
+    _p("MPC_REF_W0", 2.5, 0.1, 20.0, "rad/s", "Reference model natural frequency omega0"),
+    _p("MPC_REF_ZETA", 1.0, 0.5, 3.0, "", "Reference model damping zeta"),
+    _p("MPC_ACC_HOR_MAX", 4.0, 0.5, 15.0, "m/s^2", "Reference acceleration limit, horizontal"),
+    _p("MPC_ACC_VERT_MAX", 3.0, 0.5, 15.0, "m/s^2", "Reference acceleration limit, vertical"),
+    _p("MPC_XY_VEL_MAX", 3.0, 0.1, 20.0, "m/s", "Reference velocity limit, horizontal"),
+    _p("MPC_Z_VEL_MAX", 1.0, 0.1, 8.0, "m/s", "Reference velocity limit, vertical"),
+    # Error controller eq. 16 and NDI eq. 11-14
+    _p("MPC_XY_P", 6.0, 0.0, 100.0, "1/s^2", "Position error gain k_p, horizontal"),
+    _p("MPC_XY_VEL_P", 4.5, 0.0, 50.0, "1/s", "Velocity error gain k_d, horizontal"),
+    _p("MPC_Z_P", 16.0, 0.0, 200.0, "1/s^2", "Position error gain k_p, vertical"),
+    _p("MPC_Z_VEL_P", 8.0, 0.0, 50.0, "1/s", "Velocity error gain k_d, vertical"),
+    _p("MPC_TILTMAX_AIR", 35.0, 5.0, 80.0, "deg", "Maximum tilt commanded by NDI"),
+    _p("MPC_THR_MIN", 0.08, 0.0, 0.5, "", "Minimum collective thrust, fraction of maximum"),
+    _p("MPC_THR_MAX", 0.95, 0.5, 1.0, "", "Maximum collective thrust, fraction of maximum"),
+    _p("MPC_LAND_SPEED", 0.5, 0.1, 3.0, "m/s", "Descent speed when landing"),
+    _p("MIS_TAKEOFF_ALT", 1.4, 0.3, 100.0, "m", "Take-off height above home"),
+    _p("COM_DISARM_LAND", 2.0, 0.0, 30.0, "s", "Disarm this long after landing (0: never)"),
+    # Attitude and rate loop
+    _p("MC_ROLL_P", 7.0, 0.0, 30.0, "1/s", "Roll attitude gain"),
+    _p("MC_PITCH_P", 7.0, 0.0, 30.0, "1/s", "Pitch attitude gain"),
+    _p("MC_YAW_P", 3.0, 0.0, 10.0, "1/s", "Yaw attitude gain"),
+    _p("MC_ROLLRATE_P", 18.0, 0.0, 200.0, "1/s", "Roll rate P (angular accel per rate error)"),
+    _p("MC_ROLLRATE_I", 10.0, 0.0, 200.0, "1/s^2", "Roll rate I"),
+    _p("MC_ROLLRATE_D", 0.2, 0.0, 5.0, "", "Roll rate D"),
+    _p("MC_PITCHRATE_P", 18.0, 0.0, 200.0, "1/s", "Pitch rate P"),
+    _p("MC_PITCHRATE_I", 10.0, 0.0, 200.0, "1/s^2", "Pitch rate I"),
+    _p("MC_PITCHRATE_D", 0.2, 0.0, 5.0, "", "Pitch rate D"),
+    _p("MC_YAWRATE_P", 8.0, 0.0, 200.0, "1/s", "Yaw rate P"),
+    _p("MC_YAWRATE_I", 2.0, 0.0, 200.0, "1/s^2", "Yaw rate I"),
+    _p("MC_YAWRATE_D", 0.0, 0.0, 5.0, "", "Yaw rate D"),
+    _p("MC_RATE_INT_LIM", 5.0, 0.0, 100.0, "rad/s^2", "Rate integrator limit"),
+    _p("MC_ROLLRATE_MAX", 220.0, 10.0, 1800.0, "deg/s", "Roll/pitch rate limit"),
+    _p("MC_YAWRATE_MAX", 120.0, 10.0, 1800.0, "deg/s", "Yaw rate limit"),
+    # Vehicle (set by the launcher from the airframe, as a PX4 airframe file does)
+    _p("VEH_MASS_KG", 1.3, 0.01, 100.0, "kg", "Vehicle mass used by NDI"),
+    _p("VEH_IXX", 0.0347, 1e-5, 100.0, "kg m^2", "Inertia about body x"),
+    _p("VEH_IYY", 0.0458, 1e-5, 100.0, "kg m^2", "Inertia about body y"),
+    _p("VEH_IZZ", 0.0977, 1e-5, 100.0, "kg m^2", "Inertia about body z"),
+    _p("CA_ROTOR_COUNT", 4, 4, MAX_ROTORS, "", "Number of rotors", True),
+    _p("THR_MDL_FAC", 1.0, 0.0, 1.0, "", "Thrust model: (1-f) u + f u^2 of full thrust"),
+    # Home (no GNSS on this vehicle: the local frame is anchored here)
+    _p("NAV_HOME_LAT", 47.397742, -90.0, 90.0, "deg", "Home latitude"),
+    _p("NAV_HOME_LON", 8.545594, -180.0, 180.0, "deg", "Home longitude"),
+    _p("NAV_HOME_ALT", 488.0, -400.0, 9000.0, "m", "Home altitude AMSL"),
+]
+_DEFAULT_ROTORS = (
+    (0.1485, 0.1485, 0.0158), (-0.1485, -0.1485, 0.0158),
+    (0.1485, -0.1485, -0.0158), (-0.1485, 0.1485, -0.0158),
+)
+for _i in range(MAX_ROTORS):
+    px, py, km = _DEFAULT_ROTORS[_i] if _i < 4 else (0.0, 0.0, 0.0)
+    _TABLE += [
+        _p(f"CA_ROTOR{_i}_PX", px, -10.0, 10.0, "m", f"Rotor {_i} position, body x (forward)"),
+        _p(f"CA_ROTOR{_i}_PY", py, -10.0, 10.0, "m", f"Rotor {_i} position, body y (right)"),
+        _p(f"CA_ROTOR{_i}_KM", km, -1.0, 1.0, "m",
+           f"Rotor {_i} moment ratio; positive for counter-clockwise spin"),
+        _p(f"CA_ROTOR{_i}_CT", 8.0 if _i < 4 else 0.0, 0.0, 1000.0, "N",
+           f"Rotor {_i} thrust at full command"),
+    ]
+
+PARAMS: dict[str, Param] = {p.name: p for p in _TABLE}
+
+
+def params_schema() -> dict[str, Any]:
+    """JSON Schema of a parameter file, generated from :data:`PARAMS`."""
+    props: dict[str, Any] = {}
+    for p in PARAMS.values():
+        t = "integer" if p.is_int else "number"
+        props[p.name] = {"type": t, "minimum": p.lo, "maximum": p.hi,
+                         "description": f"{p.doc} [{p.unit}]" if p.unit else p.doc}
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "monoflight autopilot parameters",
+        "type": "object",
+        "properties": props,
+        "additionalProperties": False,
+    }
+
+
+class ParamStore:
+    """Current parameter values (float), with PX4-style typed access."""
+
+    def __init__(self, overrides: dict[str, float] | None = None, source: str = "<params>"
+                 ) -> None:
+        self.values: dict[str, float] = {n: p.default for n, p in PARAMS.items()}
+        if overrides:
+            self.update(overrides, source)
+
+    def update(self, overrides: dict[str, Any], source: str = "<params>") -> None:
+        """Validate ``overrides`` against the schema and apply them."""
+        validator = jsonschema.Draft202012Validator(params_schema())
+        errors = sorted(validator.iter_errors(overrides), key=lambda e: str(e.absolute_path))
+        if errors:
+            e = errors[0]
+            where = ".".join(str(x) for x in e.absolute_path) or "<root>"
+            if e.validator == "additionalProperties":
+                unknown = sorted(set(overrides) - set(PARAMS))
+                where = unknown[0] if unknown else where
+                raise ParamError(f"{source}: {where}: unknown parameter")
+            raise ParamError(f"{source}: {where}: {e.message}")
+        for k, v in overrides.items():
+            self.values[k] = float(v)
+
+    def set(self, name: str, value: float) -> None:
+        """Set one parameter, refusing unknown names, NaN and out-of-range values."""
+        p = PARAMS.get(name)
+        if p is None:
+            raise ParamError(f"{name}: unknown parameter")
+        if not math.isfinite(value) or not (p.lo <= value <= p.hi):
+            raise ParamError(f"{name}: {value} is outside [{p.lo}, {p.hi}]")
+        self.values[name] = float(round(value)) if p.is_int else float(value)
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def get_int(self, name: str) -> int:
+        """Integer value of ``name``."""
+        return int(round(self.values[name]))
+
+
+def read_param_file(path: str | Path) -> dict[str, Any]:
+    """Read a parameter file's raw JSON object (not yet validated)."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except OSError as exc:
+        raise ParamError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ParamError(f"{p}: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    if not isinstance(data, dict):
+        raise ParamError(f"{p}: <root>: a parameter file is a JSON object of NAME: value")
+    return data
+
+
+def load_params(*paths: str | Path) -> ParamStore:
+    """Defaults overridden by each file in turn; raises :class:`ParamError` naming the field."""
+    store = ParamStore()
+    for path in paths:
+        store.update(read_param_file(path), str(path))
+    return store

@@ -1,0 +1,330 @@
+"""``sitl``: the local launcher. ``sitl run`` flies one scenario end to end.
+
+``sitl run --scenario FILE --vision mocap --speed 0 --out DIR`` starts the sim, the
+autopilot and the mocap source as separate processes, drives the scenario as a ground
+station would (arm, take-off, hold, land: MAVLink commands on the GCS link, each issued
+at an exact sim time through the sim's sync port so the run is repeatable), stops every
+process it started (also on Ctrl-C and when any child fails, showing that child's
+error), and writes ``DIR/report.json`` and ``DIR/flight.tlog``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from sim.airframe import autopilot_params, load_airframe
+from sim.config import ConfigError
+from sim.mav import Encoder, Parser, mavlink
+from sim.report import build_report
+from sim.scenario import Scenario, load_scenario
+
+TLOG_BASE_USEC = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: fixed, so logs repeat
+GCS_SYSID = 255
+GCS_COMPID = 190
+
+
+class LaunchError(RuntimeError):
+    """A child process failed or the flight could not be driven."""
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A currently free loopback port of the given socket kind."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class Ports:
+    """Every port one SITL instance uses."""
+
+    hil: int = 4560
+    sync: int = 4561
+    onboard_bind: int = 14580
+    onboard_remote: int = 14540
+    gcs_bind: int = 18570
+    gcs_remote: int = 14550
+
+    @staticmethod
+    def isolated() -> Ports:
+        """Free ports everywhere, for tests and parallel runs."""
+        tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
+        return Ports(free_port(tcp), free_port(tcp), free_port(udp), free_port(udp),
+                     free_port(udp), free_port(udp))
+
+
+class Child:
+    """One started process, its log file and its name."""
+
+    def __init__(self, name: str, argv: list[str], log_path: Path) -> None:
+        self.name = name
+        self.log_path = log_path
+        self._log: IO[bytes] = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=self._log, start_new_session=True)
+
+    def wait_line(self, prefix: str, timeout_s: float) -> None:
+        """Wait until the child prints a line starting with ``prefix``."""
+        assert self.proc.stdout is not None
+        deadline = time.monotonic() + timeout_s
+        os.set_blocking(self.proc.stdout.fileno(), False)
+        buf = b""
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise LaunchError(f"{self.name} exited with code {self.proc.returncode}:\n"
+                                  f"{self.tail()}")
+            chunk = self.proc.stdout.read()
+            if chunk:
+                buf += chunk
+                if any(ln.startswith(prefix.encode()) for ln in buf.splitlines()):
+                    return
+            else:
+                time.sleep(0.02)
+        raise LaunchError(f"{self.name} did not start within {timeout_s:.0f} s:\n{self.tail()}")
+
+    def tail(self, n: int = 15) -> str:
+        """Last lines of the child's stderr log."""
+        self._log.flush()
+        try:
+            lines = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + ln for ln in lines[-n:])
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Terminate the child's process group and wait for it."""
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        self._log.close()
+
+
+class ScenarioDriver:
+    """The ground station side of a scenario, woken by the sim at exact sim times."""
+
+    def __init__(self, sc: Scenario, ports: Ports, answer_timeout_s: float = 20.0) -> None:
+        self.sc = sc
+        self.ports = ports
+        self.timeout_s = answer_timeout_s
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.udp.bind(("127.0.0.1", 0))
+        self.udp.settimeout(0.05)
+        self.target = ("127.0.0.1", ports.gcs_bind)
+        self.enc = Encoder(GCS_SYSID, GCS_COMPID)
+        self.parser = Parser()
+        self.events: list[dict[str, Any]] = []
+        self.stage = "arm"
+        self.armed_seen = False
+        self.landing_from_s = math.inf
+
+    def _wait(self, match: Any, what: str) -> mavlink.MAVLink_message:
+        deadline = time.monotonic() + self.timeout_s
+        while time.monotonic() < deadline:
+            try:
+                data = self.udp.recv(65536)
+            except TimeoutError:
+                continue
+            for m in self.parser.feed(data):
+                if match(m):
+                    return m
+        raise LaunchError(f"autopilot did not answer {what} within {self.timeout_s:.0f} s")
+
+    def command(self, t_s: float, cmd: int, *params: float) -> int:
+        """Send COMMAND_LONG and return the COMMAND_ACK result."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.udp.sendto(self.enc.pack(mavlink.MAVLink_command_long_message(
+            1, 1, cmd, 0, *p)), self.target)
+        ack = self._wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd,
+                         f"command {cmd}")
+        self.events.append({"t_s": round(t_s, 3), "command": cmd, "result": int(ack.result)})
+        return int(ack.result)
+
+    def armed(self) -> bool:
+        """Ask for a HEARTBEAT and read its armed flag."""
+        self.udp.sendto(self.enc.pack(mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)), self.target)
+        hb = self._wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1,
+                        "HEARTBEAT request")
+        return bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def wake(self, t_s: float) -> dict[str, Any]:
+        """Act at sim time ``t_s``; returns the reply for the sim (more wake times, stop)."""
+        sc = self.sc
+        us = int(round(t_s * 1e6))
+        if self.stage == "arm":
+            ok = self.command(t_s, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if ok != mavlink.MAV_RESULT_ACCEPTED:
+                if t_s > sc.arm_at_s + 20.0:
+                    raise LaunchError("the autopilot refused to arm for 20 s (see its log)")
+                return {"done": True, "wake_us": [us + 500_000]}
+            self.stage = "takeoff"
+            return {"done": True, "wake_us": [int(sc.takeoff_at_s * 1e6)]}
+        if self.stage == "takeoff":
+            alt = self.command(t_s, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan,
+                               math.nan, math.nan, sc.home.alt_m + sc.takeoff_alt_m)
+            if alt != mavlink.MAV_RESULT_ACCEPTED:
+                raise LaunchError(f"take-off refused (result {alt})")
+            self.stage = "land"
+            return {"done": True, "wake_us": [int(sc.land_at_s * 1e6)]}
+        if self.stage == "land":
+            res = self.command(t_s, mavlink.MAV_CMD_NAV_LAND)
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise LaunchError(f"landing refused (result {res})")
+            self.landing_from_s = t_s
+            self.stage = "landed?"
+            return {"done": True, "wake_us": [us + 500_000]}
+        if not self.armed():
+            return {"done": True, "stop": True, "reason": "landed and disarmed"}
+        return {"done": True, "wake_us": [us + 500_000]}
+
+    def serve(self, sync_port: int) -> None:
+        """Connect to the sim's sync port and act at each wake-up until the run ends."""
+        s = socket.create_connection(("127.0.0.1", sync_port), timeout=30)
+        s.settimeout(None)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        hello = {"hello": "scenario", "wake_us": [int(self.sc.arm_at_s * 1e6)]}
+        s.sendall((json.dumps(hello) + "\n").encode())
+        f = s.makefile("rb")
+        try:
+            for line in f:
+                msg = json.loads(line)
+                reply = self.wake(msg["t_us"] * 1e-6)
+                s.sendall((json.dumps(reply) + "\n").encode())
+                if reply.get("stop"):
+                    break
+        finally:
+            s.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    """``sitl run``."""
+    try:
+        sc = load_scenario(args.scenario).with_overrides(seed=args.seed, airframe=args.airframe)
+        af = load_airframe(sc.airframe)
+    except ConfigError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 2
+    if args.vision != "mocap":
+        print(f"sitl: error: --vision {args.vision}: only 'mocap' is available in this build",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ports = Ports.isolated() if args.isolated else Ports()
+    params = autopilot_params(af)
+    params.update({"MIS_TAKEOFF_ALT": sc.takeoff_alt_m, "NAV_HOME_LAT": sc.home.lat_deg,
+                   "NAV_HOME_LON": sc.home.lon_deg, "NAV_HOME_ALT": sc.home.alt_m})
+    params_path = out / "params.json"
+    params_path.write_text(json.dumps(params, indent=1))
+    py = sys.executable
+    tlog = out / "flight.tlog"
+    truth = out / "truth.npz"
+    children: list[Child] = []
+    wall0 = time.monotonic()
+    try:
+        sim = Child("sim", [py, "-m", "sim", "--scenario", args.scenario, "--seed",
+                            str(sc.seed), "--airframe", sc.airframe, "--speed", str(args.speed),
+                            "--hil-port", str(ports.hil), "--sync-port", str(ports.sync),
+                            "--sync-clients", "2", "--truth-out", str(truth)],
+                    out / "sim.log")
+        children.append(sim)
+        sim.wait_line("sim: listening", 60)
+        ap_argv = [py, "-m", "autopilot_shim", "--params", str(params_path),
+                   "--sim", f"127.0.0.1:{ports.hil}",
+                   "--onboard-bind", f"127.0.0.1:{ports.onboard_bind}",
+                   "--onboard-remote", f"127.0.0.1:{ports.onboard_remote}",
+                   "--gcs-bind", f"127.0.0.1:{ports.gcs_bind}",
+                   "--gcs-remote", f"127.0.0.1:{ports.gcs_remote}",
+                   "--tlog", str(tlog), "--tlog-base-usec", str(TLOG_BASE_USEC)]
+        if args.extra_params:
+            ap_argv += ["--params", args.extra_params]
+        ap = Child("autopilot", ap_argv, out / "autopilot.log")
+        children.append(ap)
+        ap.wait_line("autopilot: ready", 60)
+        mocap = Child("mocap", [py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
+                                "--rate-hz", str(args.mocap_rate_hz), "--noise-m",
+                                str(args.mocap_noise_m), "--latency", str(args.mocap_latency),
+                                "--sync", f"127.0.0.1:{ports.sync}",
+                                "--autopilot", f"127.0.0.1:{ports.onboard_bind}"],
+                      out / "mocap.log")
+        children.append(mocap)
+        driver = ScenarioDriver(sc, ports)
+        try:
+            driver.serve(ports.sync)
+        except (LaunchError, OSError) as exc:
+            failed = [c for c in children if c.proc.poll() not in (None, 0)]
+            detail = "".join(f"\n{c.name} failed (exit {c.proc.returncode}):\n{c.tail()}"
+                             for c in failed)
+            raise LaunchError(f"{exc}{detail}") from None
+        rc = sim.proc.wait(timeout=60)
+        if rc != 0:
+            raise LaunchError(f"sim exited with code {rc}:\n{sim.tail()}")
+        ap.proc.wait(timeout=30)
+    except LaunchError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("sitl: interrupted, stopping every process", file=sys.stderr)
+        return 130
+    finally:
+        for c in reversed(children):
+            c.stop()
+    wall = time.monotonic() - wall0
+    report = build_report(sc, truth, tlog, args.vision, wall)
+    report["commands"] = driver.events
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface of ``sitl``."""
+    p = argparse.ArgumentParser(prog="sitl", description="monoflight SITL launcher")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="fly one scenario and write a report and a tlog")
+    r.add_argument("--scenario", required=True, help="scenario JSON")
+    r.add_argument("--vision", default="mocap", choices=["mocap", "camera"],
+                   help="position source (default mocap)")
+    r.add_argument("--speed", type=float, default=0.0, help="1 = real time, 0 = fast")
+    r.add_argument("--out", default="out/run", help="output directory")
+    r.add_argument("--airframe", default=None, help="override the scenario's airframe")
+    r.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    r.add_argument("--isolated", action="store_true",
+                   help="use free ports everywhere (parallel runs, tests)")
+    r.add_argument("--params", dest="extra_params", default=None,
+                   help="extra autopilot parameter file")
+    r.add_argument("--mocap-rate-hz", type=float, default=10.0)
+    r.add_argument("--mocap-noise-m", type=float, default=0.01)
+    r.add_argument("--mocap-latency", type=float, default=0.05)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``sitl``."""
+    args = build_parser().parse_args(argv)
+    if args.cmd == "run":
+        return run(args)
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

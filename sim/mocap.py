@@ -1,0 +1,105 @@
+"""``python -m sim.mocap``: a motion-capture-style position source for the autopilot.
+
+Stands in for the camera pipeline until it exists: it samples the sim's ground truth at
+``--rate-hz`` (default 10 Hz), adds seeded white noise (default 1 cm) and hands the
+sample to the autopilot as VISION_POSITION_ESTIMATE ``--latency`` seconds after capture
+(default 50 ms, the paper's vision budget), stamped with the capture time so that the
+autopilot can compensate the delay. It is a sim sync client: the sim wakes it at the
+exact sim time each sample is due, which keeps a run repeatable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import sys
+from typing import Any
+
+import numpy as np
+
+from sim.mav import Encoder, mavlink
+
+MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197
+
+
+def quat_to_euler(q: list[float]) -> tuple[float, float, float]:
+    """Body-to-NED quaternion [w, x, y, z] to ZYX roll, pitch, yaw [rad]."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class MocapSource:
+    """Turns truth samples into VISION_POSITION_ESTIMATE messages (pure, seeded)."""
+
+    def __init__(self, noise_m: float, seed: int, sysid: int = 1) -> None:
+        self.noise_m = noise_m
+        self.rng = np.random.default_rng(seed)
+        self.enc = Encoder(sysid, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
+        self.sent = 0
+
+    def message(self, truth: dict[str, Any]) -> bytes:
+        """Packed VISION_POSITION_ESTIMATE for one truth sample."""
+        n = self.rng.standard_normal(4)
+        p = truth["pos_ned_m"]
+        roll, pitch, yaw = quat_to_euler(truth["q_wxyz"])
+        var = self.noise_m**2
+        cov = [float("nan")] * 21
+        cov[0] = cov[6] = cov[11] = var  # upper triangle, row-major: xx, yy, zz
+        cov[15] = cov[18] = cov[20] = (0.01) ** 2
+        self.sent += 1
+        return self.enc.pack(mavlink.MAVLink_vision_position_estimate_message(
+            int(truth["time_usec"]),
+            p[0] + self.noise_m * n[0], p[1] + self.noise_m * n[1], p[2] + self.noise_m * n[2],
+            roll, pitch, yaw + 0.002 * n[3], cov, 0,
+        ))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m sim.mocap``."""
+    p = argparse.ArgumentParser(prog="python -m sim.mocap", description=__doc__.split("\n")[0])
+    p.add_argument("--rate-hz", type=float, default=10.0)
+    p.add_argument("--noise-m", type=float, default=0.01)
+    p.add_argument("--latency", type=float, default=0.05, help="capture to delivery [s]")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sync", default="127.0.0.1:4561", help="sim sync address host:port")
+    p.add_argument("--autopilot", default="127.0.0.1:14580",
+                   help="autopilot onboard-link address host:port")
+    args = p.parse_args(argv)
+    if not (0 < args.rate_hz <= 1000) or args.noise_m < 0 or args.latency < 0:
+        print("mocap: error: --rate-hz must be in (0, 1000], --noise-m and --latency >= 0",
+              file=sys.stderr)
+        return 2
+    src = MocapSource(args.noise_m, args.seed)
+    ap_host, ap_port = args.autopilot.rsplit(":", 1)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    target = (ap_host, int(ap_port))
+    host, port = args.sync.rsplit(":", 1)
+    try:
+        sync = socket.create_connection((host, int(port)), timeout=30)
+    except OSError as exc:
+        print(f"mocap: error: cannot reach the sim at {args.sync}: {exc}", file=sys.stderr)
+        return 1
+    sync.settimeout(None)
+    sync.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    hello = {"hello": "mocap", "period_us": int(round(1e6 / args.rate_hz)),
+             "delay_us": int(round(args.latency * 1e6)), "phase_us": 0, "truth": True,
+             "pid": os.getpid()}
+    sync.sendall((json.dumps(hello) + "\n").encode())
+    f = sync.makefile("rb")
+    for line in f:
+        msg = json.loads(line)
+        truth = msg.get("truth")
+        if truth is not None:
+            udp.sendto(src.message(truth), target)
+        sync.sendall(b'{"done": true}\n')
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,166 @@
+"""Flight report: hover RMS, disturbance responses and crash detection (pure functions).
+
+Inputs are the sim's 200 Hz truth (``truth.npz``) and the autopilot's position command
+from the tlog (POSITION_TARGET_LOCAL_NED), both on the sim clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.mav import mavlink
+from sim.scenario import Scenario
+
+AXES = ("x", "y", "z")
+RECOVERY_S = 6.0  # after a disturbance ends, this long is response, not hover
+SETTLE_BAND_M = 0.03
+TILT_CRASH_RAD = math.radians(60.0)
+
+
+@dataclass(frozen=True)
+class Setpoints:
+    """Position command samples: time [s] (N,), position NED [m] (N, 3)."""
+
+    t_s: np.ndarray
+    pos_ned_m: np.ndarray
+
+    def at(self, t_s: np.ndarray) -> np.ndarray:
+        """Zero-order hold of the command at times ``t_s``; NaN before the first."""
+        idx = np.searchsorted(self.t_s, t_s, side="right") - 1
+        out = np.full((len(t_s), 3), np.nan)
+        ok = idx >= 0
+        out[ok] = self.pos_ned_m[idx[ok]]
+        return out
+
+
+def read_setpoints(tlog: Path) -> Setpoints:
+    """POSITION_TARGET_LOCAL_NED samples sent by the autopilot (component 1)."""
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common", robust_parsing=True)
+    ts: list[float] = []
+    ps: list[tuple[float, float, float]] = []
+    while True:
+        m = mlog.recv_match(type="POSITION_TARGET_LOCAL_NED")
+        if m is None:
+            break
+        if m.get_srcComponent() != 1:
+            continue
+        ts.append(m.time_boot_ms * 1e-3)
+        ps.append((m.x, m.y, m.z))
+    return Setpoints(np.array(ts), np.array(ps).reshape(-1, 3))
+
+
+def _rms(a: np.ndarray) -> float:
+    a = a[np.isfinite(a)]
+    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
+
+
+def hover_mask(t_s: np.ndarray, sc: Scenario) -> np.ndarray:
+    """Samples inside the hover phase and outside every disturbance response."""
+    m = (t_s >= sc.hover_start_s) & (t_s < sc.land_at_s)
+    for d in sc.timeline:
+        a = sc.hover_start_s + d.t_s
+        b = sc.hover_start_s + d.end_s + RECOVERY_S
+        m &= ~((t_s >= a) & (t_s < b))
+    return m
+
+
+def disturbance_metrics(t_s: np.ndarray, err: np.ndarray, sc: Scenario) -> list[dict[str, Any]]:
+    """Peak deviation, settling time and overshoot after each force disturbance."""
+    out: list[dict[str, Any]] = []
+    events = list(sc.timeline)
+    for i, d in enumerate(events):
+        if d.kind == "gust":
+            continue
+        t0 = sc.hover_start_s + d.t_s
+        t_end = min(sc.hover_start_s + d.end_s + RECOVERY_S + 2.0, sc.land_at_s)
+        if i + 1 < len(events):
+            t_end = min(t_end, sc.hover_start_s + events[i + 1].t_s)
+        pre = (t_s >= t0 - 1.0) & (t_s < t0)
+        win = (t_s >= t0) & (t_s < t_end)
+        e = err[:, d.axis]
+        base = float(np.nanmean(e[pre])) if pre.any() else 0.0
+        tw, ew = t_s[win], e[win] - base
+        if ew.size == 0:
+            continue
+        k = int(np.nanargmax(np.abs(ew)))
+        peak = float(ew[k])
+        sign = 1.0 if peak >= 0 else -1.0
+        band = max(SETTLE_BAND_M, 0.1 * abs(peak))
+        outside = np.nonzero(np.abs(ew) > band)[0]
+        settle = float(tw[outside[-1]] - t0) if outside.size else 0.0
+        if outside.size and outside[-1] == ew.size - 1:
+            settle = float("nan")  # never settled inside the window
+        after = ew[k:]
+        overshoot = float(max(0.0, float(np.nanmax(-sign * after)))) if after.size else 0.0
+        out.append({
+            "t_s": d.t_s, "type": d.kind, "axis": AXES[d.axis], "force_n": d.force_n,
+            "duration_s": d.duration_s, "max_deviation_m": abs(peak),
+            "settle_time_s": settle, "overshoot_m": overshoot,
+            "overshoot_ratio": overshoot / abs(peak) if peak else 0.0,
+        })
+    return out
+
+
+def crashed(t_s: np.ndarray, q: np.ndarray, on_ground: np.ndarray, sc: Scenario,
+            landing_from_s: float) -> tuple[bool, str]:
+    """Ground contact outside take-off/landing, or a tilt past 60 degrees."""
+    tilt = np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0))
+    if np.any(tilt > TILT_CRASH_RAD):
+        k = int(np.argmax(tilt > TILT_CRASH_RAD))
+        return True, f"tilt {math.degrees(tilt[k]):.0f} deg at t={t_s[k]:.2f} s"
+    flying = (t_s > sc.takeoff_at_s + 3.0) & (t_s < landing_from_s)
+    touch = flying & (on_ground > 0.5)
+    if np.any(touch):
+        k = int(np.argmax(touch))
+        return True, f"ground contact at t={t_s[k]:.2f} s"
+    return False, ""
+
+
+def build_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_time_s: float
+                 ) -> dict[str, Any]:
+    """Everything ``report.json`` holds (see the README for the fields)."""
+    z = np.load(truth_npz)
+    data = z["data"]
+    t = data[:, 0]
+    pos = data[:, 1:4]
+    q = data[:, 7:11]
+    on_ground = data[:, 11]
+    sp = read_setpoints(tlog)
+    cmd = sp.at(t) if sp.t_s.size else np.full_like(pos, np.nan)
+    err = pos - cmd
+    hm = hover_mask(t, sc)
+    hover = {a: _rms(err[hm, i]) for i, a in enumerate(AXES)}
+    hover["xy"] = _rms(np.concatenate([err[hm, 0], err[hm, 1]]))
+    sim_wall = float(z["wall_s"]) if "wall_s" in z else wall_time_s
+    sim_time = float(t[-1]) if t.size else 0.0
+    bad, why = crashed(t, q, on_ground, sc, sc.land_at_s)
+    return {
+        "scenario": sc.name,
+        "seed": sc.seed,
+        "vision": vision,
+        "airframe": sc.airframe,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall_time_s,
+        "lockstep_wall_s": sim_wall,
+        "real_time_factor": sim_time / sim_wall if sim_wall > 0 else float("nan"),
+        "hover_phase_s": [sc.hover_start_s, sc.land_at_s],
+        "hover_samples": int(hm.sum()),
+        "hover_rms_m": hover,
+        "disturbances": disturbance_metrics(t, err, sc),
+        "crashed": bad,
+        "crash_reason": why,
+        "stop_reason": str(z["stop_reason"]) if "stop_reason" in z else "",
+        "tlog": str(tlog),
+        "mavlink_hil_parse_errors": int(z["parse_errors"]) if "parse_errors" in z else 0,
+    }
+
+
+__all__ = ["build_report", "read_setpoints", "hover_mask", "disturbance_metrics", "crashed",
+           "mavlink"]
