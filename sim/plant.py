@@ -174,7 +174,7 @@ class JsbsimPlant:
         fdm = self.fdm
         for prop, f in zip(self._rotor_props, rotor_thrust_n, strict=True):
             fdm[prop] = f * LBS_PER_N
-        fdm["external_reactions/rotor_yaw/magnitude"] = yaw_torque_nm * LBSFT_PER_NM
+        fdm["external_reactions/rotor_yaw/magnitude-lbsft"] = yaw_torque_nm * LBSFT_PER_NM
         fdm["external_reactions/push_north/magnitude"] = push_ned_n[0] * LBS_PER_N
         fdm["external_reactions/push_east/magnitude"] = push_ned_n[1] * LBS_PER_N
         fdm["external_reactions/push_down/magnitude"] = push_ned_n[2] * LBS_PER_N
