@@ -1,0 +1,102 @@
+"""Closed-loop lockstep real-time factor, against a transport-only ping-pong baseline.
+
+Baseline (same invocation): two processes exchange a pre-packed HIL_SENSOR and a
+HIL_ACTUATOR_CONTROLS over TCP loopback with pymavlink parsing on both sides and no
+other work: the fastest any lockstep over this transport can go. The closed loop is a
+real ``sitl run`` of a short hover (sim + autopilot + mocap processes).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+STEPS = 20000
+
+
+def _responder(port: int) -> None:
+    from autopilot_shim.mav import Encoder, Parser, mavlink
+
+    s = socket.create_connection(("127.0.0.1", port))
+    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    s.setblocking(False)
+    enc, parser = Encoder(1, 1), Parser()
+    pkt = enc.pack(mavlink.MAVLink_hil_actuator_controls_message(0, [0.5] * 16, 128, 0))
+    n = 0
+    while n < STEPS:
+        try:
+            data = s.recv(65536)
+        except BlockingIOError:
+            continue
+        if not data:
+            break
+        for _ in parser.feed(data):
+            s.sendall(pkt)
+            n += 1
+    s.close()
+
+
+def pingpong_rtf() -> float:
+    """Real-time factor of the transport-only lockstep baseline (1 ms per step)."""
+    from sim.mav import Encoder, Parser, mavlink
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    proc = mp.get_context("spawn").Process(target=_responder, args=(port,))
+    proc.start()
+    conn, _ = srv.accept()
+    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    conn.setblocking(False)
+    enc, parser = Encoder(1, 51), Parser()
+    t0 = time.perf_counter()
+    for i in range(STEPS):
+        conn.sendall(enc.pack(mavlink.MAVLink_hil_sensor_message(
+            i * 1000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 955.0, 0.0, 488.0,
+            12.0, 0x1FFF, 0)))
+        got = False
+        while not got:
+            try:
+                data = conn.recv(65536)
+            except BlockingIOError:
+                continue
+            got = bool(parser.feed(data))
+    wall = time.perf_counter() - t0
+    proc.join(10)
+    conn.close()
+    srv.close()
+    return STEPS * 0.001 / wall
+
+
+def closed_loop_rtf() -> float:
+    """Real-time factor of a full ``sitl run`` hover (from its report)."""
+    here = Path(__file__).parent
+    with tempfile.TemporaryDirectory() as d:
+        r = subprocess.run(
+            [sys.executable, "-m", "sim.launcher", "run", "--scenario",
+             str(here / "short_hover.json"), "--speed", "0", "--isolated", "--out", d],
+            capture_output=True, text=True, check=False)
+        if r.returncode != 0:
+            raise RuntimeError(f"sitl run failed:\n{r.stderr}")
+        report = json.loads((Path(d) / "report.json").read_text())
+    return float(report["real_time_factor"])
+
+
+def run() -> dict[str, float]:
+    """Measure and return the figures."""
+    base = pingpong_rtf()
+    full = closed_loop_rtf()
+    return {"transport_only_rtf": base, "closed_loop_rtf": full,
+            "closed_loop_over_transport": full / base}
+
+
+if __name__ == "__main__":
+    for k, v in run().items():
+        print(f"{k:28s} {v:10.3f}")
