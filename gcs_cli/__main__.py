@@ -1,0 +1,5 @@
+"""``python -m gcs_cli``: same as ``gcs``."""
+
+from gcs_cli.cli import main
+
+raise SystemExit(main())
