@@ -1,0 +1,286 @@
+"""The rendered downward camera: exact projection of the ground texture through a camera model.
+
+Pure core, no I/O. The sim daemon owns the timing (default 20 Hz) and the transport; this
+module gives it :class:`CameraRenderer` and the frame payload :class:`CameraFrame`.
+
+Geometry
+--------
+The camera sits at the body origin with the fixed mounting :data:`vision.camera.R_BODY_CAM`
+(camera z along body z, i.e. straight down; image top towards the nose). For a vehicle pose
+``(pos_ned_m, q_wxyz)`` (Hamilton, body to NED) the ray of pixel ``(u, v)`` in NED is
+``d = R_ned_body @ R_BODY_CAM @ ray_cam(u, v)`` and it meets the ground ``z = 0`` at
+``pos + (-pos_z / d_z) d``. Written on the undistorted normalised coordinates
+``(x, y, 1) = ray_cam / ray_cam_z`` (precomputed once per pixel from the camera model), this
+is a plane homography, so each frame costs one ``cv2.perspectiveTransform`` and one
+``cv2.remap`` per mip level (pixels are pre-sorted by footprint so each level is a
+contiguous slice), plus one gather back into image order. Rays that do not reach the ground
+(above the horizon, only when the camera tilts more than ~15 degrees) show the sky value.
+
+Level of detail: the ground footprint of every pixel for a level camera at unit height is
+precomputed; at height ``h`` the texture level is ``floor(log2(h * footprint / texel_m))``,
+so the image does not alias at 3 m and stays sharp at 1 m (tilt changes footprints by
+``1 / cos(tilt)``, which is ignored).
+
+Noise and blur
+--------------
+Gaussian read noise (``noise_std``, grey levels) drawn from a seeded bank of noise frames
+(fresh random offsets into the bank every frame, so it costs one add). Optional motion blur
+averages ``blur_samples`` renders spread over the exposure using the body velocity and rate.
+
+Frame payload (proposed Zenoh value, one key per camera, e.g. ``sim/camera/<name>/frame``)
+------------------------------------------------------------------------------------------
+:class:`CameraFrame` encoded by :meth:`CameraFrame.encode`: a 24-byte little-endian header
+``struct.pack("<4sHHQII", b"MFCF", version=1, pixel_format=0 (mono8), exposure_time_usec,
+width, height)`` followed by ``width * height`` bytes of 8-bit grey pixels, row-major, top
+row first, no padding. ``exposure_time_usec`` is the sim time (microseconds, the same clock
+as HIL_SENSOR ``time_usec``) at the middle of the exposure.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from sim.world import World
+from vision.camera import R_BODY_CAM, CameraModel
+
+FRAME_MAGIC = b"MFCF"
+FRAME_VERSION = 1
+PIXEL_FORMAT_MONO8 = 0
+_HEADER = struct.Struct("<4sHHQII")
+_COLS = 1024
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One camera frame: mono8 pixels and the sim time of its exposure.
+
+    ``exposure_time_usec``: sim time [us] at the middle of the exposure. ``data``:
+    ``width * height`` bytes, row-major, top row first.
+    """
+
+    exposure_time_usec: int
+    width: int
+    height: int
+    data: bytes
+
+    def __post_init__(self) -> None:
+        if len(self.data) != self.width * self.height:
+            raise ValueError(
+                f"CameraFrame: {len(self.data)} bytes for {self.width} x {self.height} pixels"
+            )
+
+    @staticmethod
+    def from_image(image: np.ndarray, exposure_time_usec: int) -> CameraFrame:
+        """Wrap a (H, W) uint8 image."""
+        img = np.ascontiguousarray(image, dtype=np.uint8)
+        if img.ndim != 2:
+            raise ValueError("CameraFrame.from_image: expected a (H, W) grey image")
+        return CameraFrame(int(exposure_time_usec), img.shape[1], img.shape[0], img.tobytes())
+
+    def image(self) -> np.ndarray:
+        """The pixels as a read-only (H, W) uint8 array (no copy)."""
+        return np.frombuffer(self.data, dtype=np.uint8).reshape(self.height, self.width)
+
+    def encode(self) -> bytes:
+        """Header + pixels, the Zenoh payload (see the module docstring)."""
+        header = _HEADER.pack(FRAME_MAGIC, FRAME_VERSION, PIXEL_FORMAT_MONO8,
+                              self.exposure_time_usec, self.width, self.height)
+        return header + self.data
+
+    @staticmethod
+    def decode(payload: bytes) -> CameraFrame:
+        """Parse :meth:`encode`'s bytes; raises ``ValueError`` on a malformed payload."""
+        if len(payload) < _HEADER.size:
+            raise ValueError("CameraFrame.decode: payload shorter than the header")
+        magic, version, fmt, t_us, w, h = _HEADER.unpack_from(payload)
+        if magic != FRAME_MAGIC or version != FRAME_VERSION or fmt != PIXEL_FORMAT_MONO8:
+            raise ValueError(f"CameraFrame.decode: bad header {magic!r} v{version} fmt{fmt}")
+        data = bytes(payload[_HEADER.size:])
+        return CameraFrame(t_us, w, h, data)
+
+
+def quat_to_rot(q_wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion [w, x, y, z] (Hamilton, body to world)."""
+    w, x, y, z = (float(c) for c in np.asarray(q_wxyz, dtype=np.float64) /
+                  np.linalg.norm(q_wxyz))
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _rotvec_to_rot(rv: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(np.asarray(rv, dtype=np.float64).reshape(3, 1))[0]
+
+
+class CameraRenderer:
+    """Renders what the downward camera sees of a :class:`sim.world.World`.
+
+    ``calib``: the camera model; ``world``: the generated ground; ``seed``: the noise seed.
+    ``noise_std``: read noise [grey levels]; ``sky_value``: grey level of rays that miss the
+    ground; ``r_body_cam``: mounting rotation (default :data:`vision.camera.R_BODY_CAM`).
+    """
+
+    def __init__(
+        self,
+        calib: CameraModel,
+        world: World,
+        seed: int,
+        noise_std: float = 2.0,
+        sky_value: int = 220,
+        r_body_cam: np.ndarray = R_BODY_CAM,
+        lod_bias: float = 0.0,
+    ) -> None:
+        self.calib = calib
+        self.world = world
+        self.noise_std = float(noise_std)
+        self.sky_value = int(sky_value)
+        self.r_body_cam = np.asarray(r_body_cam, dtype=np.float64)
+        self._rng = np.random.default_rng(seed)
+        h, w = calib.height, calib.width
+        rays = calib.pixel_grid_rays().reshape(-1, 3)
+        valid = np.isfinite(rays).all(axis=1) & (rays[:, 2] > 1e-6)
+        rays[~valid] = (0.0, 0.0, 1.0)
+        xy = rays[:, :2] / rays[:, 2:3]
+        # ground footprint per pixel for a level camera at unit height (max over u and v)
+        g = xy.reshape(h, w, 2)
+        du = np.linalg.norm(np.gradient(g, axis=1), axis=2)
+        dv = np.linalg.norm(np.gradient(g, axis=0), axis=2)
+        foot = np.maximum(du, dv).ravel()
+        lod_unit = np.log2(np.maximum(foot, 1e-9) / world.texel_m) + lod_bias
+        # quarter-level bins, pixels sorted by bin so that each level is a slice
+        self._bin = np.floor(lod_unit * 4.0).astype(np.int64)
+        order = np.argsort(self._bin, kind="stable")
+        self._order = order
+        self._inverse = np.empty_like(order)
+        self._inverse[order] = np.arange(order.size)
+        self._bin_sorted = self._bin[order]
+        xy_sorted = np.zeros((order.size + _COLS, 2), np.float32)  # padded for the last row
+        xy_sorted[: order.size] = xy[order]
+        self._xy_sorted = xy_sorted
+        self._max_angle = float(np.max(np.arccos(np.clip(rays[valid, 2], -1, 1))))
+        self._buf = np.empty(order.size, np.uint8)
+        self._sky = np.full(order.size, self.sky_value, np.uint8)
+        self._n_levels = len(world.levels)
+        # each level padded by half its size on every side (periodic), see _render_clean
+        self._padded = [np.pad(lv, lv.shape[0] // 2, mode="wrap") for lv in world.levels]
+        self._noise_bank = np.clip(
+            np.rint(self._rng.normal(0.0, self.noise_std, size=4 * h * w + w)), -127, 127
+        ).astype(np.int16)
+        self.shape = (h, w)
+
+    # ------------------------------------------------------------------ geometry
+    def cam_to_ned(self, q_wxyz: np.ndarray) -> np.ndarray:
+        """Rotation camera -> NED for a vehicle attitude [w, x, y, z] (body to NED)."""
+        return quat_to_rot(q_wxyz) @ self.r_body_cam
+
+    def ground_point(self, pos_ned_m: np.ndarray, q_wxyz: np.ndarray,
+                     pixels: np.ndarray) -> np.ndarray:
+        """NED ground points (N, 3) seen at pixels (N, 2); NaN where the ray misses."""
+        r = self.cam_to_ned(q_wxyz)
+        d = self.calib.unproject(pixels) @ r.T
+        p = np.asarray(pos_ned_m, dtype=np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(d[:, 2] > 1e-9, -p[2] / d[:, 2], np.nan)
+        return p + t[:, None] * d
+
+    def _render_clean(self, pos_ned_m: np.ndarray, r_ned_cam: np.ndarray) -> np.ndarray:
+        px, py, pz = (float(c) for c in pos_ned_m)
+        height = -pz
+        if height <= 1e-3:
+            raise ValueError(f"CameraRenderer.render: camera at or below the ground (z={pz})")
+        # ground (north, east) = p_xy + h * (R r)_xy / (R r)_z, for r = (x, y, 1)
+        # texel (col=east, row=north) = ground / texel
+        inv_t = 1.0 / self.world.texel_m
+        hom = np.array([
+            height * r_ned_cam[1] + py * r_ned_cam[2],
+            height * r_ned_cam[0] + px * r_ned_cam[2],
+            r_ned_cam[2],
+        ])
+        hom[:2] *= inv_t
+        tilt = math.acos(max(-1.0, min(1.0, float(r_ned_cam[2, 2]))))
+        miss = None
+        if tilt + self._max_angle > math.radians(88.0):
+            # (R r)_z for r = (x, y, 1): the homography's third row, as one cv2 pass
+            m = r_ned_cam[2].reshape(1, 3)
+            w_z = cv2.transform(self._xy_sorted[: self._buf.size].reshape(-1, 1, 2), m)
+            miss = (np.asarray(w_z).reshape(-1) < 0.03).view(np.uint8)
+        # texture level per quarter-level bin: floor(bin / 4 + log2(h)), clipped; the
+        # level is monotonic in the bin, so each level is one slice of the sorted pixels
+        b = self._bin_sorted
+        bin_values = np.arange(int(b[0]), int(b[-1]) + 1)
+        level_of_bin = np.clip(np.floor(bin_values / 4.0 + math.log2(height)), 0,
+                               self._n_levels - 1).astype(np.int64)
+        change = np.flatnonzero(np.diff(level_of_bin)) + 1
+        starts = np.searchsorted(b, bin_values[change], side="left").tolist()
+        bounds = [0, *starts, b.size]
+        levels = [int(level_of_bin[0]), *level_of_bin[change].tolist()]
+        out = self._buf
+        for lv, s, e in zip(levels, bounds[:-1], bounds[1:], strict=True):
+            if e <= s:
+                continue
+            # pyrDown puts level-lv texel i at level-0 texel 2^lv * i
+            hl = hom.copy()
+            hl[:2] *= 0.5**lv
+            # padded level: texture index j sits at padded index j + n/2; shift by whole
+            # periods so the camera is near the middle (in-range reads are the fast path)
+            n_lv = self.world.levels[lv].shape[0]
+            cam_col = py * inv_t * 0.5**lv
+            cam_row = px * inv_t * 0.5**lv
+            hl[0] += (n_lv / 2 - n_lv * math.floor(cam_col / n_lv)) * hl[2]
+            hl[1] += (n_lv / 2 - n_lv * math.floor(cam_row / n_lv)) * hl[2]
+            # remap wants fewer than 32767 rows: process the slice as rows of _COLS
+            rows = -(-(e - s) // _COLS)
+            src = self._xy_sorted[s:s + rows * _COLS].reshape(rows, _COLS, 2)
+            mp = cv2.perspectiveTransform(src, hl)
+            got = cv2.remap(self._padded[lv], mp, None, cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_WRAP)
+            out[s:e] = got.reshape(-1)[: e - s]
+        if miss is not None:
+            cv2.copyTo(self._sky, miss, out)
+        return out[self._inverse].reshape(self.shape)
+
+    def _add_noise(self, img: np.ndarray) -> np.ndarray:
+        if self.noise_std <= 0.0:
+            return img
+        n = img.size
+        start = int(self._rng.integers(0, self._noise_bank.size - n))
+        noise = self._noise_bank[start:start + n].reshape(img.shape)
+        return cv2.add(img, noise, dtype=cv2.CV_8U)
+
+    def render(
+        self,
+        pos_ned_m: np.ndarray,
+        q_wxyz: np.ndarray,
+        vel_ned_mps: np.ndarray | None = None,
+        omega_body_rps: np.ndarray | None = None,
+        exposure_s: float = 0.0,
+        blur_samples: int = 5,
+    ) -> np.ndarray:
+        """The (H, W) uint8 image at a vehicle pose.
+
+        ``pos_ned_m``: vehicle (= camera) position, NED metres, z < 0 above ground.
+        ``q_wxyz``: vehicle attitude, body to NED. With ``exposure_s > 0`` and a velocity
+        [m/s, NED] and/or body rate [rad/s, FRD], ``blur_samples`` renders over the exposure
+        (centred on the given pose) are averaged: motion blur.
+        """
+        pos = np.asarray(pos_ned_m, dtype=np.float64)
+        r_nb = quat_to_rot(q_wxyz)
+        if exposure_s > 0.0 and (vel_ned_mps is not None or omega_body_rps is not None):
+            vel = np.zeros(3) if vel_ned_mps is None else np.asarray(vel_ned_mps, float)
+            om = np.zeros(3) if omega_body_rps is None else np.asarray(omega_body_rps, float)
+            acc = np.zeros(self.shape, np.float32)
+            k = max(2, int(blur_samples))
+            for dt in np.linspace(-0.5 * exposure_s, 0.5 * exposure_s, k):
+                r = r_nb @ _rotvec_to_rot(om * dt) @ self.r_body_cam
+                acc += self._render_clean(pos + vel * dt, r)
+            img = np.clip(acc * (1.0 / k) + 0.5, 0, 255).astype(np.uint8)
+        else:
+            img = self._render_clean(pos, r_nb @ self.r_body_cam)
+        return self._add_noise(img)
