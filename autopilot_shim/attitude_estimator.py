@@ -21,6 +21,11 @@ Filter (Mahony, Hamel, Pflimlin 2008, "explicit complementary filter"):
     b_hat' = -ki * (w_acc * e_acc + e_mag)     (clamped to gyro_bias_max_rad_s)
     q'     = q * exp(omega dt / 2)
 
+If the caller knows the vehicle's kinematic acceleration ``a`` (NED) from an independent
+source, passing it replaces the reference ``e3`` by ``(g e3 - a) / |g e3 - a|`` (PX4's
+ATT_ACC_COMP); otherwise a sustained acceleration tilts the estimate toward the thrust axis
+(the accelerometer of a multirotor measures mostly thrust).
+
 Because ``e_mag`` is parallel to the world down axis, a rotation about it leaves
 ``R^T e3`` unchanged: the magnetometer can only change heading, never tilt.
 A magnetometer sample (slower than the IMU) is weighted by the time since the previous
@@ -37,7 +42,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot_shim.quat import Quat, Vec3, quat_from_euler, quat_mul
+from autopilot_shim.quat import Quat, Vec3, quat_from_euler, quat_mul, rotate_world_to_body
 
 G_MPS2 = 9.80665
 
@@ -173,6 +178,8 @@ class AttitudeEstimator:
         gyro_frd_rad_s: Vec3,
         accel_frd_mps2: Vec3,
         mag_frd_gauss: Vec3 | None = None,
+        *,
+        acc_ned_mps2: Vec3 | None = None,
     ) -> None:
         """Fuse one IMU sample.
 
@@ -180,14 +187,24 @@ class AttitudeEstimator:
         gyro_frd_rad_s: raw gyro, body FRD [rad/s].
         accel_frd_mps2: specific force, body FRD [m/s^2].
         mag_frd_gauss: magnetometer, body FRD [gauss], or ``None`` when no new sample.
+        acc_ned_mps2: optional kinematic acceleration of the vehicle, NED [m/s^2], from a
+            source independent of this attitude (PX4's ATT_ACC_COMP uses GPS velocity).
+            The tilt reference becomes ``g e3 - a`` instead of ``g e3``, so sustained
+            accelerations do not tilt the estimate. ``None``: assume ``a = 0``. Do not
+            pass the position controller's own command (that closes a loop on the
+            estimate itself).
         """
         p = self.params
         gx, gy, gz = gyro_frd_rad_s
         ax, ay, az = accel_frd_mps2
         an = math.sqrt(ax * ax + ay * ay + az * az)
+        g_ref = p.g_mps2
+        if acc_ned_mps2 is not None:
+            rx_w, ry_w, rz_w = -acc_ned_mps2[0], -acc_ned_mps2[1], p.g_mps2 - acc_ned_mps2[2]
+            g_ref = math.sqrt(rx_w * rx_w + ry_w * ry_w + rz_w * rz_w)
         w_acc = 0.0
-        if an > 1e-3:
-            w_acc = 1.0 - abs(an - p.g_mps2) / p.acc_gate_mps2
+        if an > 1e-3 and g_ref > 1e-3:
+            w_acc = 1.0 - abs(an - g_ref) / p.acc_gate_mps2
             if w_acc < 0.0:
                 w_acc = 0.0
         if not self._initialised:
@@ -209,12 +226,18 @@ class AttitudeEstimator:
         ex = ey = ez = 0.0
         tilt_err = 0.0
         if w_acc > 0.0:
-            inv = -1.0 / an  # measured world-down axis: -f/|f|
+            inv = -1.0 / an  # measured reference axis: -f/|f|
             mx, my, mz = ax * inv, ay * inv, az * inv
+            if acc_ned_mps2 is None:
+                px, py, pz = dx, dy, dz
+            else:
+                # predicted reference axis: R^T (g e3 - a) / |g e3 - a|
+                k = 1.0 / g_ref
+                px, py, pz = rotate_world_to_body(self._q, (rx_w * k, ry_w * k, rz_w * k))
             # e_acc = v_meas x v_pred
-            ex = my * dz - mz * dy
-            ey = mz * dx - mx * dz
-            ez = mx * dy - my * dx
+            ex = my * pz - mz * py
+            ey = mz * px - mx * pz
+            ez = mx * py - my * px
             tilt_err = math.sqrt(ex * ex + ey * ey + ez * ez)
             ex *= w_acc
             ey *= w_acc

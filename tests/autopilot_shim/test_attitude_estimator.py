@@ -181,3 +181,26 @@ def test_gyro_bias_estimate_is_clamped():
     imu = Imu(seed=6, bias=(0.03, -0.03, 0.03))
     run_static(est, imu, Q.quat_from_euler(0.0, 0.0, 0.0), 30.0)
     assert all(abs(b) <= 0.01 + 1e-15 for b in est.gyro_bias_frd_rad_s)
+
+
+def test_known_acceleration_compensation_keeps_the_tilt_during_sustained_acceleration():
+    """Level at rest, then pitch 17 deg nose down and accelerate north at g tan(17 deg) for
+    10 s with the thrust along body -z (a multirotor's accelerometer sees thrust only)."""
+    theta = math.atan2(3.0, G)
+    results = {}
+    for comp in (False, True):
+        est = AttitudeEstimator()
+        imu = Imu(seed=12)
+        q = Q.quat_from_euler(0.0, 0.0, 0.4)
+        run_static(est, imu, q, 20.0)
+        rate = (0.0, -theta / 0.5, 0.0)
+        for k in range(10500):
+            r = rate if k < 500 else (0.0, 0.0, 0.0)
+            q = Q.quat_integrate_body_rate(q, r, DT)
+            pitch = Q.quat_to_euler(q)[1]
+            acc = (-G * math.tan(pitch) * math.cos(0.4), -G * math.tan(pitch) * math.sin(0.4), 0.0)
+            g, a, m = imu.sample(q, r, acc_ned=acc)
+            est.update(DT, g, a, m, acc_ned_mps2=acc if comp else None)
+        results[comp] = tilt_error(est.q_wxyz, q)
+    assert results[True] < math.radians(0.5)
+    assert results[False] > math.radians(10.0)  # the uncompensated filter follows thrust
