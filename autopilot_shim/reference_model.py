@@ -10,8 +10,9 @@ limits (the paper limits acceleration to 4 m/s^2, Fig. 6).
 Discretisation. Each step applies one constant acceleration ``a`` over ``dt`` with exact
 kinematics ``p += v dt + a dt^2 / 2``, ``v += a dt``. Unsaturated, ``a`` is the exact average
 acceleration of eq. (15) over the step (from its closed-form solution with ``p_c`` held),
-so the velocity equals the exact solution of eq. (15) at every sample and the position
-differs by O(dt^3) per step.
+so each step's velocity update is the exact one and the position differs by O(dt^3) per
+step (over a whole unsaturated step response at 1 kHz the deviation from the continuous
+solution is ~1e-7 of the step).
 
 Limits that cannot overshoot. Clamping eq. (15)'s acceleration is not enough: once the
 deceleration saturates the reference overshoots. Here the velocity toward the target is
