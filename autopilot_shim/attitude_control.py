@@ -188,7 +188,7 @@ class AttitudeController:
         rsx = 2.0 * ex * self._kx
         rsy = 2.0 * ey * self._ky
         rsz = 2.0 * ez * self._kz
-        if yaw_rate_ff_rad_s:
+        if yaw_rate_ff_rad_s and yaw_rate_ff_rad_s == yaw_rate_ff_rad_s:  # NaN: no feed-forward
             # R^T e3 (world down in body) = third row of R(q)
             rsx += 2.0 * (x * z - w * y) * yaw_rate_ff_rad_s
             rsy += 2.0 * (y * z + w * x) * yaw_rate_ff_rad_s

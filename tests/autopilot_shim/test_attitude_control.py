@@ -122,6 +122,13 @@ def test_yaw_rate_feed_forward_is_about_the_world_down_axis():
     assert np.allclose(sp, Q.rotate_world_to_body(q, (0.0, 0.0, 0.7)), atol=1e-12)
 
 
+def test_nan_yaw_rate_feed_forward_means_none():
+    ctl = AttitudeController()
+    q = Q.quat_from_euler(0.3, -0.2, 0.5)
+    q_sp = Q.quat_from_euler(0.1, 0.0, 0.2)
+    assert ctl.rate_setpoint(q, q_sp, math.nan) == ctl.rate_setpoint(q, q_sp, 0.0)
+
+
 def test_torque_includes_inertia_and_gyroscopic_term():
     zero = AttitudeControlParams(roll_p=0.0, pitch_p=0.0, yaw_p=0.0, rollrate_p=0.0,
                                  rollrate_i=0.0, rollrate_d=0.0, pitchrate_p=0.0,
