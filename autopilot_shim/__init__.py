@@ -1,1 +1,1 @@
-"""PX4-style flight controller: estimators, observer, NDI position control, attitude loop, MAVLink."""
+"""PX4-style flight controller: estimators, observer, NDI position control, attitude loop."""

@@ -157,7 +157,7 @@ class ShimDaemon:
     # -- incoming ---------------------------------------------------------------------
     def handle(self, m: mavlink.MAVLink_message, link: UdpLink) -> None:
         """Dispatch one message from a UDP link."""
-        mid = m.get_msgid()
+        mid = m.get_msgId()
         if mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
             ok = self.core.position_input(int(m.usec), (m.x, m.y, m.z), int(m.reset_counter))
             if ok:
@@ -333,7 +333,7 @@ class ShimDaemon:
                 return
             for m in parser.feed(data):
                 self._log(m.get_msgbuf())
-                mid = m.get_msgid()
+                mid = m.get_msgId()
                 if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
                     hil.setblocking(True)
                     self._on_sensor(m)
@@ -351,7 +351,7 @@ class ShimDaemon:
 
 def mid_is_long(m: mavlink.MAVLink_message) -> bool:
     """True for COMMAND_LONG (param7 altitude), False for COMMAND_INT (z altitude)."""
-    return bool(m.get_msgid() == mavlink.MAVLINK_MSG_ID_COMMAND_LONG)
+    return bool(m.get_msgId() == mavlink.MAVLINK_MSG_ID_COMMAND_LONG)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -260,7 +260,7 @@ class SimDaemon:
                 raise SimError("autopilot closed the simulator link")
             last = None
             for m in self.parser.feed(data):
-                if m.get_msgid() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                if m.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                     last = m
             if last is not None:
                 return list(last.controls), bool(last.mode & MAV_MODE_FLAG_SAFETY_ARMED)

@@ -1,0 +1,124 @@
+"""The autopilot's socket shell: lockstep answers, commands acknowledged, bad input counted.
+
+A fake simulator (a TCP server in the test) drives the real ShimDaemon on loopback.
+"""
+
+import socket
+import threading
+
+import pytest
+
+from autopilot_shim.daemon import ShimDaemon
+from autopilot_shim.flight import FlightCore
+from autopilot_shim.mav import Encoder, Parser, mavlink
+from autopilot_shim.params import ParamStore
+
+
+def free_udp():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FakeSim:
+    """Accepts the autopilot and runs ``steps`` lockstep exchanges of level, still IMU data."""
+
+    def __init__(self):
+        self.srv = socket.socket()
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(1)
+        self.port = self.srv.getsockname()[1]
+        self.enc = Encoder(1, 51)
+        self.parser = Parser()
+        self.answers = []
+
+    def accept(self):
+        self.conn, _ = self.srv.accept()
+        self.conn.settimeout(10)
+
+    def step(self, t_usec):
+        self.conn.sendall(self.enc.pack(mavlink.MAVLink_hil_sensor_message(
+            t_usec, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.21, 0.0, 0.43, 955.0, 0.0, 488.0,
+            12.0, 0x1FFF, 0)))
+        while True:
+            got = [m for m in self.parser.feed(self.conn.recv(4096))
+                   if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+            if got:
+                assert len(got) == 1
+                self.answers.append(got[0])
+                return got[0]
+
+    def close(self):
+        self.conn.close()
+        self.srv.close()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    sim = FakeSim()
+    onboard, gcs = free_udp(), free_udp()
+    d = ShimDaemon(FlightCore(ParamStore()), ("127.0.0.1", sim.port), ("127.0.0.1", onboard),
+                   ("127.0.0.1", free_udp()), ("127.0.0.1", gcs), ("127.0.0.1", free_udp()))
+    th = threading.Thread(target=lambda: (d.connect(5), d.run()), daemon=True)
+    th.start()
+    sim.accept()
+    gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs_sock.bind(("127.0.0.1", 0))
+    gcs_sock.settimeout(5)
+    d.thread = th
+    yield sim, d, gcs_sock, gcs
+    sim.close()
+    th.join(5)
+    d.close()
+    gcs_sock.close()
+
+
+def test_every_hil_sensor_gets_exactly_one_actuator_answer_in_order(rig):
+    sim, d, _, _ = rig
+    for k in range(1, 201):
+        a = sim.step(k * 1000)
+        assert a.time_usec == k * 1000
+    sim.conn.close()  # end of the run: the autopilot finishes its last tick and stops
+    d.thread.join(5)
+    assert d.ticks == 200
+    assert all(m.mode & 128 == 0 for m in sim.answers)  # disarmed: not armed flag
+    assert all(max(m.controls) == 0.0 for m in sim.answers)
+
+
+def _recv_type(sock, typ):
+    p = Parser()
+    while True:
+        for m in p.feed(sock.recv(65536)):
+            if m.get_type() == typ:
+                return m
+
+
+def test_arm_without_position_is_denied_with_a_reason(rig):
+    sim, d, gcs_sock, gcs = rig
+    for k in range(1, 50):
+        sim.step(k * 1000)
+    enc = Encoder(255, 190)
+    gcs_sock.sendto(enc.pack(mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)), ("127.0.0.1", gcs))
+    sim.step(50_000)
+    ack = _recv_type(gcs_sock, "COMMAND_ACK")
+    assert ack.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    text = _recv_type(gcs_sock, "STATUSTEXT")
+    assert "denied" in text.text.lower()
+
+
+def test_garbage_and_bad_crc_are_dropped_and_counted(rig):
+    sim, d, gcs_sock, gcs = rig
+    enc = Encoder(255, 190)
+    good = enc.pack(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    bad = bytearray(good)
+    bad[-1] ^= 0xFF
+    gcs_sock.sendto(b"\xfd\x09garbage-not-mavlink" + bytes(bad), ("127.0.0.1", gcs))
+    gcs_sock.sendto(good, ("127.0.0.1", gcs))
+    for k in range(1, 20):
+        sim.step(k * 1000)
+    link = d.links[1]
+    assert link.parser.bad_packets >= 1
+    assert link.received >= 1  # the good heartbeat still got through
+    assert d.ticks == 19
