@@ -1,0 +1,169 @@
+"""FAST corners on an image pyramid, spread over the image, and ORB descriptors for them.
+
+Pixels are level-0 coordinates (OpenCV convention, see :mod:`vision.camera`). Pyramid
+level ``l`` is ``l`` times ``cv2.pyrDown``; its pixel ``p`` sits at level-0 ``p * 2**l``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Corners:
+    """Detected corners: ``pixels`` (N, 2) level 0, ``levels`` (N,), ``scores`` (N,)."""
+
+    pixels: np.ndarray
+    levels: np.ndarray
+    scores: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.pixels.shape[0])
+
+
+def image_pyramid(image: np.ndarray, n_levels: int) -> list[np.ndarray]:
+    """``[image, pyrDown(image), ...]`` with ``n_levels`` entries."""
+    levels = [np.ascontiguousarray(image)]
+    for _ in range(n_levels - 1):
+        levels.append(cv2.pyrDown(levels[-1]))
+    return levels
+
+
+def detect_fast_grid(
+    image: np.ndarray,
+    max_features: int = 300,
+    grid_cols: int = 8,
+    grid_rows: int = 6,
+    threshold: int = 12,
+    n_levels: int = 3,
+    min_distance_px: float = 8.0,
+    exclude_px: np.ndarray | None = None,
+    border_px: int = 12,
+    valid_mask: np.ndarray | None = None,
+) -> Corners:
+    """FAST-9 corners on ``n_levels`` pyramid levels, at most ``max_features``, spread out.
+
+    The image is cut into ``grid_cols x grid_rows`` cells; every cell first gets its share of
+    the strongest corners (levels pooled, level-0 scores compared with coarser ones scaled by
+    the level), then the strongest remaining fill up to ``max_features``. No two corners are
+    closer than ``min_distance_px`` (level 0), nor closer than that to ``exclude_px`` (N, 2).
+    ``valid_mask``: optional (H, W) bool array, corners only where True.
+    """
+    h, w = image.shape[:2]
+    fast = cv2.FastFeatureDetector.create(threshold=threshold, nonmaxSuppression=True)
+    pts, lv, sc = [], [], []
+    for level, img in enumerate(image_pyramid(image, n_levels)):
+        kps = fast.detect(img)
+        if not kps:
+            continue
+        arr = np.asarray(cv2.KeyPoint.convert(kps), dtype=np.float64).reshape(-1, 2) * (2**level)
+        pts.append(arr)
+        lv.append(np.full(len(kps), level))
+        sc.append(np.array([k.response for k in kps], dtype=np.float64))
+    if not pts:
+        return Corners(np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0))
+    p = np.concatenate(pts)
+    levels = np.concatenate(lv)
+    scores = np.concatenate(sc)
+    keep = (
+        (p[:, 0] >= border_px) & (p[:, 0] < w - border_px)
+        & (p[:, 1] >= border_px) & (p[:, 1] < h - border_px)
+    )
+    if valid_mask is not None:
+        ip = np.clip(np.rint(p).astype(np.int64), 0, [w - 1, h - 1])
+        keep &= valid_mask[ip[:, 1], ip[:, 0]]
+    p, levels, scores = p[keep], levels[keep], scores[keep]
+    order = np.argsort(-scores, kind="stable")
+    p, levels, scores = p[order], levels[order], scores[order]
+    # spacing: the strongest corner of every min_distance cell, none in or next to a cell
+    # holding an excluded pixel (so kept corners are roughly min_distance apart)
+    cell = max(min_distance_px, 1.0)
+    gw, gh = int(w // cell) + 2, int(h // cell) + 2
+    cx = (p[:, 0] // cell).astype(np.int64)
+    cy = (p[:, 1] // cell).astype(np.int64)
+    ids = cy * gw + cx
+    _, first_in_cell = np.unique(ids, return_index=True)
+    keep_idx = np.sort(first_in_cell)
+    if exclude_px is not None and len(exclude_px):
+        ex = np.asarray(exclude_px, dtype=np.float64).reshape(-1, 2)
+        occ = np.zeros((gh + 2, gw + 2), bool)
+        ex_x = np.clip((ex[:, 0] // cell).astype(np.int64), -1, gw) + 1
+        ex_y = np.clip((ex[:, 1] // cell).astype(np.int64), -1, gh) + 1
+        occ[ex_y, ex_x] = True
+        occ = cv2.dilate(occ.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        keep_idx = keep_idx[~occ[cy[keep_idx] + 1, cx[keep_idx] + 1]]
+    # second pass: drop a corner with a stronger kept one closer than min_distance in a
+    # neighbouring cell
+    best = np.full((gh + 2, gw + 2), -1, np.int64)
+    best[cy[keep_idx] + 1, cx[keep_idx] + 1] = keep_idx
+    drop = np.zeros(len(keep_idx), bool)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            if dx == 0 and dy == 0:
+                continue
+            nb = best[cy[keep_idx] + 1 + dy, cx[keep_idx] + 1 + dx]
+            has = nb >= 0
+            nbc = np.where(has, nb, 0)
+            close = np.sum((p[nbc] - p[keep_idx]) ** 2, axis=1) < cell * cell
+            # indices are in descending score order: a smaller index is stronger
+            drop |= has & close & (nbc < keep_idx)
+    keep_idx = keep_idx[~drop]
+    p, levels, scores = p[keep_idx], levels[keep_idx], scores[keep_idx]
+    # grid share first
+    col = np.minimum((p[:, 0] * grid_cols / w).astype(np.int64), grid_cols - 1)
+    row = np.minimum((p[:, 1] * grid_rows / h).astype(np.int64), grid_rows - 1)
+    cell_id = row * grid_cols + col
+    share = max(1, math.ceil(max_features / (grid_cols * grid_rows)))
+    # rank of each corner within its cell (corners are in descending score order)
+    by_cell = np.argsort(cell_id, kind="stable")
+    sorted_ids = cell_id[by_cell]
+    group_start = np.searchsorted(sorted_ids, sorted_ids, side="left")
+    rank = np.empty(len(p), np.int64)
+    rank[by_cell] = np.arange(len(p)) - group_start
+    first = np.flatnonzero(rank < share)
+    rest = np.flatnonzero(rank >= share)
+    chosen = np.concatenate([first, rest])[:max_features]
+    chosen.sort()
+    return Corners(p[chosen], levels[chosen], scores[chosen])
+
+
+_ORB_RADIUS = 15
+_yy, _xx = np.mgrid[-_ORB_RADIUS:_ORB_RADIUS + 1, -_ORB_RADIUS:_ORB_RADIUS + 1]
+_DISC = _xx**2 + _yy**2 <= _ORB_RADIUS**2
+_DX = _xx[_DISC].astype(np.int64)
+_DY = _yy[_DISC].astype(np.int64)
+
+
+def orientation_deg(image: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Intensity-centroid orientation [deg] of the 31-pixel disc around each pixel (N,)."""
+    h, w = image.shape[:2]
+    ip = np.rint(np.asarray(pixels, dtype=np.float64).reshape(-1, 2)).astype(np.int64)
+    x = np.clip(ip[:, 0:1] + _DX[None], 0, w - 1)
+    y = np.clip(ip[:, 1:2] + _DY[None], 0, h - 1)
+    vals = image[y, x].astype(np.float64)
+    m10 = vals @ _DX.astype(np.float64)
+    m01 = vals @ _DY.astype(np.float64)
+    return np.degrees(np.arctan2(m01, m10)) % 360.0
+
+
+def orb_descriptors(image: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation-invariant ORB descriptors at pixels.
+
+    Returns ``(descriptors (M, 32) uint8, index (M,))``: ``index`` says which input pixels
+    got one (those too close to the border get none).
+    """
+    px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    if len(px) == 0:
+        return np.zeros((0, 32), np.uint8), np.zeros(0, np.int64)
+    angles = orientation_deg(image, px)
+    kps = [cv2.KeyPoint(float(x), float(y), 31.0, float(a), 0.0, 0, i)
+           for i, ((x, y), a) in enumerate(zip(px, angles, strict=True))]
+    orb = cv2.ORB.create(edgeThreshold=_ORB_RADIUS + 2, patchSize=31)
+    kept, desc = orb.compute(image, kps)
+    if desc is None or not kept:
+        return np.zeros((0, 32), np.uint8), np.zeros(0, np.int64)
+    return np.asarray(desc, np.uint8), np.array([k.class_id for k in kept], np.int64)
