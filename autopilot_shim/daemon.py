@@ -17,8 +17,10 @@ each sample with outputs computed from that same sample.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import math
+import select
 import socket
 import sys
 import time
@@ -37,6 +39,7 @@ MAV_MODE_FLAG_STABILIZE_ENABLED = 16
 MAV_MODE_FLAG_GUIDED_ENABLED = 8
 MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
 HIL_MAG_BITS = 0b111 << 6
+SPIN_BEFORE_BLOCK = 400  # ~0.2 ms of polling for the next HIL_SENSOR, then block
 HIL_BARO_BIT = 1 << 9
 
 
@@ -89,6 +92,13 @@ class ShimDaemon:
         self.pipeline = pipeline
         self.links = [self._udp("onboard", onboard_bind, onboard_remote),
                       self._udp("gcs", gcs_bind, gcs_remote)]
+        # One epoll for both UDP links: one cheap syscall per tick when nothing is queued.
+        self._epoll = select.epoll()
+        self._link_by_fd: dict[int, UdpLink] = {}
+        for ln in self.links:
+            self._epoll.register(ln.sock.fileno(), select.EPOLLIN)
+            self._link_by_fd[ln.sock.fileno()] = ln
+        self.busy_s = 0.0  # time spent handling HIL_SENSOR (PX4 "perf" style counter)
         self.hil_parser = Parser()
         self.time_usec = 0
         self.ticks = 0
@@ -140,7 +150,11 @@ class ShimDaemon:
 
     def poll_udp(self) -> None:
         """Handle everything queued on the UDP links."""
-        for ln in self.links:
+        ready = self._epoll.poll(0)
+        if not ready:
+            return
+        for fd, _ in ready:
+            ln = self._link_by_fd[fd]
             while True:
                 try:
                     data, addr = ln.sock.recvfrom(65536)
@@ -289,6 +303,7 @@ class ShimDaemon:
 
     # -- main loop --------------------------------------------------------------------
     def _on_sensor(self, m: mavlink.MAVLink_message) -> None:
+        t0 = time.perf_counter()
         self.time_usec = int(m.time_usec)
         self.poll_udp()  # whatever arrived before this sample applies before this tick
         s = SensorInput(
@@ -311,12 +326,18 @@ class ShimDaemon:
         while cmd.events:
             self.statustext(cmd.events.pop(0))
         self._telemetry()
+        self.busy_s += time.perf_counter() - t0
 
     def run(self) -> None:
         """Serve until the simulator closes the link."""
+        # Long-lived process, little cyclic garbage: keep the collector out of the 1 kHz loop.
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(100_000, 50, 50)
         hil = self.hil
         parser = self.hil_parser
         spins = 0
+        waitset = [hil] + [ln.sock for ln in self.links]
         while True:
             try:
                 data = hil.recv(65536)
@@ -324,8 +345,11 @@ class ShimDaemon:
                 spins += 1
                 if spins & 7 == 0:
                     self.poll_udp()
-                if spins > 50000:
-                    time.sleep(0.0005)  # the sim is paused or slow: stop burning the core
+                if spins > SPIN_BEFORE_BLOCK:
+                    # The sim is paused or this machine is busy: block instead of spinning,
+                    # so that the processes doing the work get the cores.
+                    select.select(waitset, [], [], 0.01)
+                    self.poll_udp()
                 continue
             spins = 0
             if not data:
@@ -343,6 +367,7 @@ class ShimDaemon:
         """Close sockets and the log."""
         for ln in self.links:
             ln.sock.close()
+        self._epoll.close()
         if getattr(self, "hil", None) is not None:
             self.hil.close()
         if self.tlog is not None:
@@ -405,8 +430,9 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     finally:
         d.close()
-        log.info("ticks %d, vision accepted %d rejected %d, bad packets: hil %d, %s",
-                 d.ticks, d.vision_accepted, d.vision_rejected, d.hil_parser.bad_packets,
+        log.info("ticks %d (%.1f us per tick), vision accepted %d rejected %d, "
+                 "bad packets: hil %d, %s", d.ticks, 1e6 * d.busy_s / max(1, d.ticks),
+                 d.vision_accepted, d.vision_rejected, d.hil_parser.bad_packets,
                  ", ".join(f"{ln.name} {ln.parser.bad_packets}" for ln in d.links))
     return 0
 

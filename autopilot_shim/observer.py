@@ -335,7 +335,7 @@ class PositionObserver:
             self._rejected += 1
             return False
         counter_changed = self._reset_counter is not None and reset_counter != self._reset_counter
-        reinit = (not self._valid or counter_changed
+        reinit = (not self._valid or counter_changed or self._last_meas_usec is None
                   or t_c - self._last_meas_usec > self._timeout_usec)
         first = not self._valid
 

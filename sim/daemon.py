@@ -17,6 +17,7 @@ autopilot at exactly that sim time, however slow the machine is.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -42,6 +43,7 @@ log = logging.getLogger("sim")
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 HISTORY_STEPS = 2000  # 2 s of truth kept for delayed capture
+SPIN_BEFORE_BLOCK = 400  # ~0.2 ms of polling for the autopilot's answer, then block
 
 
 class SimError(RuntimeError):
@@ -247,14 +249,14 @@ class SimDaemon:
                 data = sock.recv(65536)
             except BlockingIOError:
                 spins += 1
-                if spins > 20000:  # the autopilot is slow: stop burning the core
+                if spins > SPIN_BEFORE_BLOCK:  # the autopilot is slow: stop burning the core
                     if deadline == 0.0:
                         deadline = time.monotonic() + self.answer_timeout_s
                     elif time.monotonic() > deadline:
                         raise SimError(
                             f"autopilot did not answer HIL_SENSOR within "
                             f"{self.answer_timeout_s:.0f} s") from None
-                    select.select([sock], [], [], 0.01)
+                    select.select([sock], [], [], 0.005)
                 continue
             if not data:
                 raise SimError("autopilot closed the simulator link")
@@ -274,7 +276,11 @@ class SimDaemon:
     def run(self) -> None:
         """Lockstep loop until the time limit, a sync client's stop, or a link failure."""
         sim = self.sim
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(100_000, 50, 50)
         wall0 = time.perf_counter()
+        self.wait_s = 0.0
         self.history.append(sim.truth)
         self._record(sim.truth)
         try:
@@ -287,7 +293,9 @@ class SimDaemon:
                 if self._stop:
                     break
                 self._send_sensors()
+                tw = time.perf_counter()
                 cmds, armed = self._wait_actuators()
+                self.wait_s += time.perf_counter() - tw
                 truth = sim.step(cmds, armed)
                 self.history.append(truth)
                 self.steps += 1
@@ -374,8 +382,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         d.accept(args.connect_timeout)
         d.run()
-        log.info("finished at t=%.3f s after %d steps in %.1f s wall (%s)",
-                 sim.time_usec * 1e-6, d.steps, d.wall_s, d.stop_reason or "done")
+        log.info("finished at t=%.3f s after %d steps in %.1f s wall, %.1f us per step of "
+                 "which %.1f waiting for the autopilot (%s)", sim.time_usec * 1e-6, d.steps,
+                 d.wall_s, 1e6 * d.wall_s / max(1, d.steps), 1e6 * d.wait_s / max(1, d.steps),
+                 d.stop_reason or "done")
     except SimError as exc:
         print(f"sim: error: {exc}", file=sys.stderr)
         code = 1

@@ -147,8 +147,21 @@ class ScenarioDriver:
                     return m
         raise LaunchError(f"autopilot did not answer {what} within {self.timeout_s:.0f} s")
 
+    def _drain(self) -> None:
+        # The sim is paused, so the autopilot sends nothing new but its answers; telemetry
+        # queued since the last wake-up would otherwise fill the socket and drop them.
+        self.udp.setblocking(False)
+        try:
+            while True:
+                self.udp.recv(65536)
+        except BlockingIOError:
+            pass
+        finally:
+            self.udp.settimeout(0.05)
+
     def command(self, t_s: float, cmd: int, *params: float) -> int:
         """Send COMMAND_LONG and return the COMMAND_ACK result."""
+        self._drain()
         p = list(params) + [0.0] * (7 - len(params))
         self.udp.sendto(self.enc.pack(mavlink.MAVLink_command_long_message(
             1, 1, cmd, 0, *p)), self.target)
@@ -159,6 +172,7 @@ class ScenarioDriver:
 
     def armed(self) -> bool:
         """Ask for a HEARTBEAT and read its armed flag."""
+        self._drain()
         self.udp.sendto(self.enc.pack(mavlink.MAVLink_command_long_message(
             1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
             mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)), self.target)

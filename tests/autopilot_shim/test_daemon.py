@@ -118,6 +118,8 @@ def test_garbage_and_bad_crc_are_dropped_and_counted(rig):
     gcs_sock.sendto(good, ("127.0.0.1", gcs))
     for k in range(1, 20):
         sim.step(k * 1000)
+    sim.conn.close()
+    d.thread.join(5)
     link = d.links[1]
     assert link.parser.bad_packets >= 1
     assert link.received >= 1  # the good heartbeat still got through
