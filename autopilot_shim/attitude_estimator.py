@@ -65,6 +65,12 @@ class MahonyParams:
         (so the heading gain does not depend on the mag rate), at most this much [s].
     converge_time_s: the error must stay below ``converge_err_rad`` this long [s].
     converge_err_rad: tilt error (and heading error once a magnetometer was seen) bound [rad].
+    kp_align: tilt and heading correction gain used until the estimate has converged and
+        while ``aligning`` is set (on the ground, disarmed) [1/s]: fast alignment there, then
+        ``kp``, which can stay low in flight so that the accelerations of flight (which a
+        multirotor's accelerometer cannot tell from tilt) disturb the estimate little.
+    ki_align: gyro-bias gain while aligning [1/s^2] (default: critically damped with
+        ``kp_align``), so the bias is learnt on the ground before take-off.
     """
 
     kp: float = 1.0
@@ -78,6 +84,8 @@ class MahonyParams:
     mag_dt_max_s: float = 0.1
     converge_time_s: float = 1.0
     converge_err_rad: float = 0.05
+    kp_align: float = 4.0
+    ki_align: float = 4.0
 
 
 class AttitudeEstimator:
@@ -107,6 +115,7 @@ class AttitudeEstimator:
         self._tilt_err_rad = 0.0
         self._heading_err_rad = 0.0
         self._mag_dt_s = 0.0
+        self.aligning = False  # set by the caller while the vehicle is disarmed on the ground
 
     # -- outputs ---------------------------------------------------------------------------
     @property
@@ -242,7 +251,9 @@ class AttitudeEstimator:
             ex *= w_acc
             ey *= w_acc
             ez *= w_acc
-        cx, cy, cz = p.kp * ex, p.kp * ey, p.kp * ez
+        align = self.aligning or not self._converged
+        kp = max(p.kp, p.kp_align) if align else p.kp
+        cx, cy, cz = kp * ex, kp * ey, kp * ez
         heading_err = 0.0
         self._mag_dt_s += dt_s
         if mag_frd_gauss is not None:
@@ -257,7 +268,7 @@ class AttitudeEstimator:
             ex -= e * dx
             ey -= e * dy
             ez -= e * dz
-            k = p.mag_kp * e
+            k = (max(p.mag_kp, p.kp_align) if align else p.mag_kp) * e
             cx -= k * dx
             cy -= k * dy
             cz -= k * dz
@@ -268,7 +279,7 @@ class AttitudeEstimator:
         rx, ry, rz = gx - self._bx, gy - self._by, gz - self._bz
         lim = p.bias_learn_max_rate_rad_s
         if rx * rx + ry * ry + rz * rz < lim * lim:
-            kdt = p.ki * dt_s
+            kdt = (max(p.ki, p.ki_align) if align else p.ki) * dt_s
             bmax = p.gyro_bias_max_rad_s
             b = self._bx - kdt * ex
             self._bx = bmax if b > bmax else (-bmax if b < -bmax else b)

@@ -50,7 +50,8 @@ def _deg(p: ParamStore, name: str) -> float:
 
 def mahony_params(p: ParamStore) -> MahonyParams:
     """Attitude estimator parameters from ATT_*."""
-    return MahonyParams(kp=p["ATT_W_ACC"], ki=p["ATT_W_GYRO_BIAS"], mag_kp=p["ATT_W_MAG"])
+    return MahonyParams(kp=p["ATT_W_ACC"], ki=p["ATT_W_GYRO_BIAS"], mag_kp=p["ATT_W_MAG"],
+                        kp_align=p["ATT_W_ALIGN"], ki_align=p["ATT_W_BIAS_ALN"])
 
 
 def observer_params(p: ParamStore) -> ObserverParams:
@@ -134,6 +135,12 @@ class FlightCore:
         self.accel_ned_mps2: Vec3 = (0.0, 0.0, 0.0)
         self.pressure_alt_m = math.nan
         self._was_active = False
+        # Kinematic acceleration for the attitude estimator's tilt reference: the derivative
+        # of the observer's vision-anchored velocity, low-passed (ATT_ACC_COMP_T). At the
+        # estimator's slow correction rates it follows the vision, not the attitude.
+        self._acc_tau_s = params["ATT_ACC_COMP_T"]
+        self._v_lp: list[float] = [0.0, 0.0, 0.0]
+        self.acc_kin_ned_mps2: Vec3 | None = None
 
     def status(self) -> EstimateStatus:
         """Estimator health and state for the commander's checks."""
@@ -159,7 +166,9 @@ class FlightCore:
         if s.baro_new:
             self.pressure_alt_m = s.pressure_alt_m
         att = self.att
-        att.update(dt, s.gyro_frd_rad_s, s.accel_frd_mps2, s.mag_frd_gauss if s.mag_new else None)
+        att.aligning = not self.commander.armed
+        att.update(dt, s.gyro_frd_rad_s, s.accel_frd_mps2, s.mag_frd_gauss if s.mag_new else None,
+                   acc_ned_mps2=self.acc_kin_ned_mps2)
         q = att.q_wxyz
         # Eq. 1: specific force rotated into the world frame plus gravity.
         f = rotate_body_to_world(q, s.accel_frd_mps2)
@@ -167,6 +176,19 @@ class FlightCore:
         self.accel_ned_mps2 = a_w
         obs = self.obs
         obs.predict(dt, s.time_usec, a_w)
+        if self._acc_tau_s > 0.0 and obs.valid and not obs.coasting and self.commander.armed:
+            v = obs.vel_ned_mps
+            lp = self._v_lp
+            k = dt / self._acc_tau_s
+            inv = 1.0 / self._acc_tau_s
+            lp[0] += k * (v[0] - lp[0])
+            lp[1] += k * (v[1] - lp[1])
+            lp[2] += k * (v[2] - lp[2])
+            self.acc_kin_ned_mps2 = ((v[0] - lp[0]) * inv, (v[1] - lp[1]) * inv,
+                                     (v[2] - lp[2]) * inv)
+        else:
+            self._v_lp = list(obs.vel_ned_mps)
+            self.acc_kin_ned_mps2 = None
         cmd = self.commander
         active = cmd.armed and cmd.controller_active
         if active and not self._was_active:

@@ -48,16 +48,21 @@ _TABLE: list[Param] = [
     _p("MAV_SYS_ID", 1, 1, 250, "", "MAVLink system id of this vehicle", True),
     _p("MAV_COMP_ID", 1, 1, 250, "", "MAVLink component id of the autopilot", True),
     # Attitude estimator (Mahony complementary filter)
-    _p("ATT_W_ACC", 1.0, 0.0, 10.0, "1/s", "Accelerometer correction gain (tilt)"),
+    _p("ATT_W_ACC", 0.2, 0.0, 10.0, "1/s", "Accelerometer correction gain (tilt)"),
+    _p("ATT_W_ALIGN", 4.0, 0.0, 20.0, "1/s", "Tilt and heading gain while aligning on the "
+       "ground (disarmed) and until converged"),
+    _p("ATT_ACC_COMP_T", 0.3, 0.0, 5.0, "s", "Time constant of the kinematic acceleration "
+       "(from the observer velocity) that compensates the tilt reference; 0: off"),
+    _p("ATT_W_BIAS_ALN", 4.0, 0.0, 50.0, "1/s^2", "Gyro bias gain while aligning"),
     _p("ATT_W_MAG", 0.5, 0.0, 10.0, "1/s", "Magnetometer correction gain (heading only)"),
-    _p("ATT_W_GYRO_BIAS", 0.05, 0.0, 1.0, "1/s^2", "Gyro bias estimation gain"),
+    _p("ATT_W_GYRO_BIAS", 0.01, 0.0, 1.0, "1/s^2", "Gyro bias estimation gain"),
     # Position observer, paper eq. 7-10
-    _p("OBS_XY_P1", -4.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 1"),
-    _p("OBS_XY_P2", -5.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 2"),
-    _p("OBS_XY_P3", -6.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 3"),
-    _p("OBS_Z_P1", -5.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 1"),
-    _p("OBS_Z_P2", -6.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 2"),
-    _p("OBS_Z_P3", -7.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 3"),
+    _p("OBS_XY_P1", -3.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 1"),
+    _p("OBS_XY_P2", -4.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 2"),
+    _p("OBS_XY_P3", -5.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 3"),
+    _p("OBS_Z_P1", -3.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 1"),
+    _p("OBS_Z_P2", -4.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 2"),
+    _p("OBS_Z_P3", -5.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 3"),
     _p("OBS_TIMEOUT", 0.5, 0.05, 10.0, "s", "No position input for this long: coast (hold)"),
     _p("OBS_DELAY_COMP", 1, 0, 1, "", "Apply position input at its capture time (1) or on "
        "arrival (0)", True),
