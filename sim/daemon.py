@@ -215,9 +215,14 @@ class SimDaemon:
         if self.steps % self.truth_every == 0:
             out += self.enc.pack(self._truth_msg(self.sim.truth))
         assert self.hil is not None
-        self.hil.setblocking(True)
-        self.hil.sendall(out)
-        self.hil.setblocking(False)
+        try:
+            sent = self.hil.send(out)  # ~100 bytes: fits the socket buffer in one go
+        except BlockingIOError:
+            sent = 0
+        if sent < len(out):
+            self.hil.setblocking(True)
+            self.hil.sendall(out[sent:])
+            self.hil.setblocking(False)
 
     @staticmethod
     def _truth_msg(t: Truth) -> mavlink.MAVLink_message:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -28,20 +29,62 @@ class Encoder:
 
 
 class Parser:
-    """Incremental parser; bad CRCs and garbage are dropped and counted."""
+    """Incremental parser for one link; garbage and bad packets are dropped and counted.
+
+    Frames are cut from the stream by their MAVLink 1/2 header and handed to pymavlink's
+    ``decode`` (CRC, signature, unpacking). At 1 kHz on the simulator link this costs
+    about half of pymavlink's byte-by-byte ``parse_buffer``. A frame that fails to
+    decode (bad CRC, unknown id, wrong length) is counted and the parser resynchronises
+    one byte further on, so one bad packet never costs the good ones after it.
+    """
+
+    MAX_BUFFER = 1 << 20
 
     def __init__(self) -> None:
         self.mav = mavlink.MAVLink(None)
         self.mav.robust_parsing = True
         self.bad_packets = 0
+        self.garbage_bytes = 0
+        self._buf = b""
 
     def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """Parse ``data``; returns the complete, valid messages in it."""
-        msgs = self.mav.parse_buffer(data) or []
-        good = []
-        for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.bad_packets += 1
+        buf = self._buf + data if self._buf else data
+        out: list[mavlink.MAVLink_message] = []
+        i, n = 0, len(buf)
+        in_garbage = False
+        decode = self.mav.decode
+        while i < n:
+            b = buf[i]
+            if b == 0xFD:
+                if n - i < 3:
+                    break
+                total = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+            elif b == 0xFE:
+                if n - i < 2:
+                    break
+                total = 8 + buf[i + 1]
             else:
-                good.append(m)
-        return good
+                if not in_garbage:
+                    self.bad_packets += 1
+                    in_garbage = True
+                self.garbage_bytes += 1
+                i += 1
+                continue
+            if n - i < total:
+                break
+            try:
+                out.append(decode(bytearray(buf[i:i + total])))
+                i += total
+                in_garbage = False
+            except (mavlink.MAVError, struct.error, IndexError, ValueError):
+                if not in_garbage:
+                    self.bad_packets += 1
+                    in_garbage = True
+                i += 1
+        rest = buf[i:]
+        if len(rest) > self.MAX_BUFFER:  # a peer that never completes a frame
+            self.bad_packets += 1
+            rest = b""
+        self._buf = rest
+        return out

@@ -18,7 +18,8 @@ from sim.scenario import Scenario
 
 AXES = ("x", "y", "z")
 RECOVERY_S = 6.0  # after a disturbance ends, this long is response, not hover
-SETTLE_BAND_M = 0.03
+SETTLE_BAND_M = 0.05  # settled: within max(5 cm, 10 % of the peak), above the hover jitter
+OVERSHOOT_WINDOW_S = 1.5  # overshoot: the far-side excursion this long after the crossing
 TILT_CRASH_RAD = math.radians(60.0)
 
 
@@ -97,11 +98,20 @@ def disturbance_metrics(t_s: np.ndarray, err: np.ndarray, sc: Scenario) -> list[
         settle = float(tw[outside[-1]] - t0) if outside.size else 0.0
         if outside.size and outside[-1] == ew.size - 1:
             settle = float("nan")  # never settled inside the window
-        after = ew[k:]
-        overshoot = float(max(0.0, float(np.nanmax(-sign * after)))) if after.size else 0.0
+        # Overshoot: how far the return goes past the setpoint, in the excursion that
+        # follows the first crossing (later wobble is hover jitter, not overshoot).
+        crossed = np.nonzero(sign * ew[k:] <= 0.0)[0]
+        overshoot = 0.0
+        if crossed.size:
+            j = k + int(crossed[0])
+            after = (tw >= tw[j]) & (tw < tw[j] + OVERSHOOT_WINDOW_S)
+            overshoot = max(0.0, float(np.nanmax(-sign * ew[after])))
+        dev = {a: float(np.nanmax(np.abs(err[win, i] - np.nanmean(err[pre, i]))))
+               if pre.any() else float("nan") for i, a in enumerate(AXES)}
         out.append({
             "t_s": d.t_s, "type": d.kind, "axis": AXES[d.axis], "force_n": d.force_n,
-            "duration_s": d.duration_s, "max_deviation_m": abs(peak),
+            "duration_s": d.duration_s, "peak_deviation_m": abs(peak),
+            "max_deviation_m": dev,
             "settle_time_s": settle, "overshoot_m": overshoot,
             "overshoot_ratio": overshoot / abs(peak) if peak else 0.0,
         })

@@ -58,8 +58,11 @@ def test_flight_takes_off_hovers_lands_and_reports(runs):
     assert rep["hover_rms_m"]["xy"] < 0.05
     assert rep["hover_rms_m"]["z"] < 0.02
     (d,) = rep["disturbances"]
-    assert d["axis"] == "y" and d["max_deviation_m"] > 0.05
-    assert d["overshoot_m"] < 0.25 * d["max_deviation_m"]
+    assert d["axis"] == "y" and d["peak_deviation_m"] > 0.05
+    assert d["max_deviation_m"]["y"] == d["peak_deviation_m"]
+    assert d["max_deviation_m"]["x"] < d["peak_deviation_m"]
+    assert d["overshoot_m"] < 0.1 * d["peak_deviation_m"]
+    assert d["settle_time_s"] < 3.0
 
 
 def test_tlog_is_readable_and_holds_both_links(runs):

@@ -204,3 +204,25 @@ def test_known_acceleration_compensation_keeps_the_tilt_during_sustained_acceler
         results[comp] = tilt_error(est.q_wxyz, q)
     assert results[True] < math.radians(0.5)
     assert results[False] > math.radians(10.0)  # the uncompensated filter follows thrust
+
+
+def test_aligning_on_the_ground_learns_the_gyro_bias_fast_with_low_flight_gains():
+    # GIVEN flight gains too low to learn a gyro bias in a few seconds
+    p = MahonyParams(kp=0.2, ki=0.01, mag_kp=0.3, kp_align=4.0, ki_align=4.0)
+    q = Q.quat_from_euler(0.05, -0.03, 0.7)
+    slow = AttitudeEstimator(MahonyParams(kp=0.2, ki=0.01, mag_kp=0.3, kp_align=0.0,
+                                          ki_align=0.0))
+    fast = AttitudeEstimator(p)
+    fast.aligning = True  # disarmed on the ground
+    # WHEN both sit still for 3 s
+    run_static(slow, Imu(seed=4), q, 3.0)
+    run_static(fast, Imu(seed=4), q, 3.0)
+    # THEN only the aligning one has the bias, and it then keeps it with the flight gains
+    def bias_err(e):
+        return max(abs(e.gyro_bias_frd_rad_s[i] - BIAS[i]) for i in range(3))
+    assert bias_err(fast) < 0.002
+    assert bias_err(slow) > 0.005
+    fast.aligning = False
+    run_static(fast, Imu(seed=5), q, 2.0)
+    assert bias_err(fast) < 0.003
+    assert tilt_error(fast.q_wxyz, q) < 0.01
