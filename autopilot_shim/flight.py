@@ -85,6 +85,8 @@ def ndi_params(p: ParamStore) -> NdiParams:
         mass_kg=p["VEH_MASS_KG"], kp_xy=p["MPC_XY_P"], kd_xy=p["MPC_XY_VEL_P"],
         kp_z=p["MPC_Z_P"], kd_z=p["MPC_Z_VEL_P"], tilt_max_rad=_deg(p, "MPC_TILTMAX_AIR"),
         thrust_min_n=p["MPC_THR_MIN"] * tmax, thrust_max_n=p["MPC_THR_MAX"] * tmax,
+        ki_xy=p["MPC_XY_I"], ki_z=p["MPC_Z_I"], int_lim_mps2=p["MPC_I_LIM"],
+        int_zone_m=p["MPC_I_ZONE"],
     )
 
 
@@ -193,6 +195,7 @@ class FlightCore:
         active = cmd.armed and cmd.controller_active
         if active and not self._was_active:
             self.ref.reset(obs.pos_ned_m, obs.vel_ned_mps)
+            self.ndi.reset()
             self.attctl.reset_integrators()
         self._was_active = active
         if not active:

@@ -79,6 +79,8 @@ class NdiParams:
     g_mps2: gravity [m/s^2].
     ki_xy, ki_z: optional integral gains on the position error [1/s^3] (0: the paper's law).
     int_lim_mps2: limit of each integral term's acceleration contribution [m/s^2].
+    int_zone_m: an axis integrates only while its position error is below this [m], so a
+        push or a step (which the PD part handles) does not wind the integral up.
 
     Defaults: the error loop ``e'' + kd e' + kp e = 0`` has ``omega_n = 2.8 rad/s,
     zeta = 0.88`` in x/y (about the reference model's omega0 = 2.5 rad/s and a factor ~2.5
@@ -99,6 +101,7 @@ class NdiParams:
     ki_xy: float = 0.0
     ki_z: float = 0.0
     int_lim_mps2: float = 2.0
+    int_zone_m: float = math.inf
 
     def __post_init__(self) -> None:
         if not self.mass_kg > 0.0:
@@ -209,13 +212,16 @@ class NdiController:
         # conditional integration: frozen while the output is limited
         if not saturated and (ki_xy != 0.0 or ki_z != 0.0):
             lim = p.int_lim_mps2
+            zone = p.int_zone_m
             if ki_xy != 0.0:
                 imax = lim / abs(ki_xy)
-                i = self._ix + ex * dt_s
-                self._ix = imax if i > imax else (-imax if i < -imax else i)
-                i = self._iy + ey * dt_s
-                self._iy = imax if i > imax else (-imax if i < -imax else i)
-            if ki_z != 0.0:
+                if -zone < ex < zone:
+                    i = self._ix + ex * dt_s
+                    self._ix = imax if i > imax else (-imax if i < -imax else i)
+                if -zone < ey < zone:
+                    i = self._iy + ey * dt_s
+                    self._iy = imax if i > imax else (-imax if i < -imax else i)
+            if ki_z != 0.0 and -zone < ez < zone:
                 imax = lim / abs(ki_z)
                 i = self._iz + ez * dt_s
                 self._iz = imax if i > imax else (-imax if i < -imax else i)

@@ -78,6 +78,12 @@ _TABLE: list[Param] = [
     _p("MPC_XY_VEL_P", 5.0, 0.0, 50.0, "1/s", "Velocity error gain k_d, horizontal"),
     _p("MPC_Z_P", 12.0, 0.0, 200.0, "1/s^2", "Position error gain k_p, vertical"),
     _p("MPC_Z_VEL_P", 7.0, 0.0, 50.0, "1/s", "Velocity error gain k_d, vertical"),
+    _p("MPC_XY_I", 2.0, 0.0, 30.0, "1/s^3", "Position error integral gain, horizontal "
+       "(0: the paper's PD law); removes offsets from model errors and steady wind"),
+    _p("MPC_Z_I", 3.0, 0.0, 50.0, "1/s^3", "Position error integral gain, vertical"),
+    _p("MPC_I_LIM", 2.0, 0.0, 10.0, "m/s^2", "Limit of each integral term's acceleration"),
+    _p("MPC_I_ZONE", 0.1, 0.0, 10.0, "m", "Integrate an axis only while its error is below "
+       "this (no wind-up from pushes and steps)"),
     _p("MPC_TILTMAX_AIR", 35.0, 5.0, 80.0, "deg", "Maximum tilt commanded by NDI"),
     _p("MPC_THR_MIN", 0.08, 0.0, 0.5, "", "Minimum collective thrust, fraction of maximum"),
     _p("MPC_THR_MAX", 0.95, 0.5, 1.0, "", "Maximum collective thrust, fraction of maximum"),
