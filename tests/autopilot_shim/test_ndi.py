@@ -173,3 +173,17 @@ def test_optional_integrator_accumulates_is_clamped_and_freezes_when_saturated()
 def test_invalid_params_are_rejected(kw):
     with pytest.raises(ValueError):
         NdiParams(**kw)
+
+
+@pytest.mark.parametrize("error_m, integrates", [(0.05, True), (-0.05, True), (0.3, False),
+                                                  (-0.3, False)])
+def test_integral_runs_only_inside_its_zone(error_m, integrates):
+    ctl = NdiController(NdiParams(ki_xy=2.0, ki_z=3.0, int_zone_m=0.1))
+    ref = RefState((error_m, 0.0, -1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for _ in range(100):
+        ctl.update(0.001, ref, (0.0, 0.0, -1.0), (0.0, 0.0, 0.0), 0.0)
+    ix = ctl.integral_ned_mps2[0]
+    if integrates:
+        assert ix == pytest.approx(2.0 * error_m * 0.1, rel=1e-6)
+    else:
+        assert ix == 0.0
