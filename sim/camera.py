@@ -284,3 +284,119 @@ class CameraRenderer:
         else:
             img = self._render_clean(pos, r_nb @ self.r_body_cam)
         return self._add_noise(img)
+
+
+# --------------------------------------------------------------------------- scripted flights
+@dataclass(frozen=True)
+class FlightSample:
+    """One pose of a scripted flight: sim time, NED position, body-to-NED quaternion,
+    NED velocity and body rate (for motion blur)."""
+
+    time_usec: int
+    pos_ned_m: np.ndarray
+    q_wxyz: np.ndarray
+    vel_ned_mps: np.ndarray
+    omega_body_rps: np.ndarray
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """Reach ``pos_ned_m`` and ``yaw_rad`` at ``t_s`` (minimum-jerk between waypoints)."""
+
+    t_s: float
+    pos_ned_m: tuple[float, float, float]
+    yaw_rad: float = 0.0
+
+
+def _min_jerk(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    s = np.clip(s, 0.0, 1.0)
+    return (10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4,
+            60 * s - 180 * s**2 + 120 * s**3)
+
+
+def _euler_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def scripted_flight(waypoints: list[Waypoint], rate_hz: float = 20.0,
+                    g_mps2: float = 9.80665) -> list[FlightSample]:
+    """Poses at ``rate_hz`` along minimum-jerk segments between waypoints.
+
+    The attitude is what a multirotor needs for the path's acceleration (roll and pitch from
+    the horizontal acceleration over g, in the yawed frame) plus the scripted yaw.
+    """
+    if len(waypoints) < 2:
+        raise ValueError("scripted_flight: need at least two waypoints")
+    t_end = waypoints[-1].t_s
+    times = np.arange(waypoints[0].t_s, t_end + 1e-9, 1.0 / rate_hz)
+    out: list[FlightSample] = []
+    prev_q: np.ndarray | None = None
+    for t in times:
+        k = max(0, min(len(waypoints) - 2, int(np.searchsorted(
+            [w.t_s for w in waypoints], t, side="right")) - 1))
+        a, b = waypoints[k], waypoints[k + 1]
+        dur = b.t_s - a.t_s
+        s, ds, dds = _min_jerk(np.array((t - a.t_s) / dur))
+        pa, pb = np.array(a.pos_ned_m), np.array(b.pos_ned_m)
+        pos = pa + (pb - pa) * s
+        vel = (pb - pa) * ds / dur
+        acc = (pb - pa) * dds / dur**2
+        yaw = a.yaw_rad + (b.yaw_rad - a.yaw_rad) * float(s)
+        yaw_rate = (b.yaw_rad - a.yaw_rad) * float(ds) / dur
+        # acceleration in the yawed frame: forward needs nose down, right needs roll right
+        c, sn = math.cos(yaw), math.sin(yaw)
+        a_fwd = c * acc[0] + sn * acc[1]
+        a_right = -sn * acc[0] + c * acc[1]
+        pitch = -math.atan2(a_fwd, g_mps2)
+        roll = math.atan2(a_right, g_mps2)
+        q = _euler_to_quat(roll, pitch, yaw)
+        if prev_q is not None:
+            dq = quat_to_rot(prev_q).T @ quat_to_rot(q)
+            omega = cv2.Rodrigues(dq)[0].ravel() * rate_hz
+        else:
+            omega = np.array([0.0, 0.0, yaw_rate])
+        prev_q = q
+        out.append(FlightSample(int(round(t * 1e6)), pos, q, vel, omega))
+    return out
+
+
+def demo_waypoints(duration_s: float = 60.0, height_m: float = 3.0,
+                   seed: int = 0) -> list[Waypoint]:
+    """A seeded test flight: 4 s of initialisation (hover, then 0.5 m sideways, finish the
+    initialisation at 3.5 s), then about ``duration_s`` of hover, climbs, translations (at
+    most 1 m/s) and yaw turns inside a 6 m square, ending back over the start."""
+    rng = np.random.default_rng(seed)
+    h = height_m
+    wps = [Waypoint(0.0, (0.0, 0.0, -h)), Waypoint(1.0, (0.0, 0.0, -h)),
+           Waypoint(3.5, (0.0, 0.5, -h)), Waypoint(4.0, (0.0, 0.5, -h))]
+    t, pos, yaw = 4.0, np.array([0.0, 0.5, -h]), 0.0
+    kinds = ["hover", "translate", "climb", "yaw", "translate", "translate", "yaw", "climb"]
+    i = 0
+    while t < 4.0 + duration_s - 6.0:
+        kind = kinds[i % len(kinds)]
+        i += 1
+        if kind == "hover":
+            dur = float(rng.uniform(2.0, 4.0))
+        elif kind == "translate":
+            target = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), pos[2]])
+            dist = float(np.linalg.norm(target - pos))
+            dur = max(2.0, dist / 0.53)  # min-jerk peak speed 1.875 * mean <= 1 m/s
+            pos = target
+        elif kind == "climb":
+            pos = pos.copy()
+            pos[2] = -float(np.clip(-pos[2] + rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.2),
+                                    0.7 * h, 1.4 * h))
+            dur = 3.0
+        else:
+            yaw = yaw + float(rng.choice([-1.0, 1.0]) * rng.uniform(0.6, 1.6))
+            dur = 4.0
+        t += dur
+        wps.append(Waypoint(t, (float(pos[0]), float(pos[1]), float(pos[2])), yaw))
+    home = np.array([0.0, 0.5, -h])
+    end = max(4.0 + duration_s, t + float(np.linalg.norm(home - pos)) / 0.5, t + 2.0)
+    wps.append(Waypoint(end, (0.0, 0.5, -h), yaw))
+    return wps

@@ -52,6 +52,20 @@ class BundleResult:
     iterations: int
 
 
+def _segment_sum(values: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
+    """Sum rows of ``values`` (L, ...) into ``n`` bins by ``index`` (L,) -> (n, ...)."""
+    flat = values.reshape(len(values), -1)
+    out = np.empty((n, flat.shape[1]))
+    for j in range(flat.shape[1]):
+        out[:, j] = np.bincount(index, weights=flat[:, j], minlength=n)
+    return out.reshape((n,) + values.shape[1:])
+
+
+def _ata(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``a[k].T @ b[k]`` for (K, 2, P) and (K, 2, Q) -> (K, P, Q)."""
+    return np.matmul(a.transpose(0, 2, 1), b)
+
+
 def _huber(err: np.ndarray, k: float) -> tuple[np.ndarray, np.ndarray]:
     w = np.where(err <= k, 1.0, k / np.maximum(err, 1e-12))
     rho = np.where(err <= k, err * err, 2.0 * k * err - k * k)
@@ -98,34 +112,32 @@ def bundle_adjust(
         w = np.where(front, w, 0.0)
         wj_l = jl * w[:, None, None]
         # point blocks
-        hll = np.zeros((m, 3, 3))
-        np.add.at(hll, prob.obs_pt, np.einsum("kia,kib->kab", wj_l, jl))
-        gl = np.zeros((m, 3))
-        np.add.at(gl, prob.obs_pt, np.einsum("kia,ki->ka", wj_l, e))
+        hll = _segment_sum(_ata(wj_l, jl), prob.obs_pt, m)
+        gl = _segment_sum(_ata(wj_l, e[:, :, None])[:, :, 0], prob.obs_pt, m)
         # pose blocks (free only)
         fo = np.flatnonzero(o_free)
         wj_p = jp[fo] * w[fo, None, None]
-        hpp = np.zeros((nf, 6, 6))
-        np.add.at(hpp, o_slot[fo], np.einsum("kia,kib->kab", wj_p, jp[fo]))
-        gp = np.zeros((nf, 6))
-        np.add.at(gp, o_slot[fo], np.einsum("kia,ki->ka", wj_p, e[fo]))
-        hpl = np.einsum("kia,kib->kab", wj_p, jl[fo])  # (F_obs, 6, 3)
+        hpp = _segment_sum(_ata(wj_p, jp[fo]), o_slot[fo], nf)
+        gp = _segment_sum(_ata(wj_p, e[fo][:, :, None])[:, :, 0], o_slot[fo], nf)
+        hpl = _ata(wj_p, jl[fo])  # (F_obs, 6, 3)
         hpl_dense = np.zeros((m, nf, 6, 3))
         hpl_dense[prob.obs_pt[fo], o_slot[fo]] = hpl
         improved = False
         for _attempt in range(6):
-            hll_d = hll + lam * (np.einsum("kii->ki", hll)[:, :, None] * np.eye(3) + 1e-9
-                                 * np.eye(3))
+            hll_d = hll + lam * (np.diagonal(hll, axis1=1, axis2=2)[:, :, None] * np.eye(3)
+                                 + 1e-9 * np.eye(3))
             hll_inv = np.linalg.inv(hll_d)
             # reduced camera system S dp = -(gp - sum Hpl Hll^-1 gl)
             s = np.zeros((nf * 6, nf * 6))
-            hpp_d = hpp + lam * np.einsum("kii->ki", hpp)[:, :, None] * np.eye(6)
+            hpp_d = hpp + lam * np.diagonal(hpp, axis1=1, axis2=2)[:, :, None] * np.eye(6)
             for i in range(nf):
                 s[i * 6:(i + 1) * 6, i * 6:(i + 1) * 6] += hpp_d[i]
             # dense (point, free slot) layout: each point is seen at most once per keyframe
-            y_dense = np.einsum("mfab,mbc->mfac", hpl_dense, hll_inv)  # (M, F, 6, 3)
-            s -= np.einsum("mfab,mgcb->fagc", y_dense, hpl_dense).reshape(nf * 6, nf * 6)
-            rhs = -gp + np.einsum("mfab,mb->fa", y_dense, gl)
+            y_dense = np.matmul(hpl_dense, hll_inv[:, None])  # (M, F, 6, 3)
+            yf = y_dense.transpose(1, 2, 0, 3).reshape(nf * 6, m * 3)
+            hf = hpl_dense.transpose(1, 2, 0, 3).reshape(nf * 6, m * 3)
+            s -= yf @ hf.T
+            rhs = -gp + (yf @ gl.reshape(-1)).reshape(nf, 6)
             try:
                 dp = np.linalg.solve(s + 1e-9 * np.eye(nf * 6), rhs.reshape(-1)).reshape(nf, 6) \
                     if nf else np.zeros((0, 6))
@@ -135,8 +147,9 @@ def bundle_adjust(
             # back substitution: dl = Hll^-1 (-gl - sum Hpl^T dp)
             t = -gl.copy()
             if nf:
-                np.add.at(t, prob.obs_pt[fo], -np.einsum("kab,ka->kb", hpl, dp[o_slot[fo]]))
-            dl = np.einsum("kab,kb->ka", hll_inv, t)
+                t -= _segment_sum(np.matmul(hpl.transpose(0, 2, 1), dp[o_slot[fo]][:, :, None])
+                                  [:, :, 0], prob.obs_pt[fo], m)
+            dl = np.matmul(hll_inv, t[:, :, None])[:, :, 0]
             new_poses = list(poses)
             for i, slot in enumerate(free_slots):
                 new_poses[slot] = poses[slot].retract(dp[i])

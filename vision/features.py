@@ -167,3 +167,75 @@ def orb_descriptors(image: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, 
     if desc is None or not kept:
         return np.zeros((0, 32), np.uint8), np.zeros(0, np.int64)
     return np.asarray(desc, np.uint8), np.array([k.class_id for k in kept], np.int64)
+
+
+def in_plane_angle_rad(r_a_b: np.ndarray) -> float:
+    """Rotation about the optical axis (z) contained in a relative rotation ``R_a_b``.
+
+    For the downward camera this is the yaw between two views; a radially symmetric camera
+    model maps a pure rotation about z to a rotation of the image about the principal point
+    by the same angle.
+    """
+    r = np.asarray(r_a_b, dtype=np.float64)
+    return math.atan2(r[1, 0] - r[0, 1], r[0, 0] + r[1, 1])
+
+
+def klt_from_patches(
+    sources: list[np.ndarray],
+    source_index: np.ndarray,
+    source_px: np.ndarray,
+    angles_rad: np.ndarray,
+    scales: np.ndarray,
+    target: np.ndarray,
+    guess_px: np.ndarray,
+    window_px: int = 11,
+    levels: int = 2,
+    patch_px: int = 48,
+    max_shift_px: float = 8.0,
+    min_eig: float = 1e-3,
+) -> np.ndarray:
+    """Pyramidal KLT of points from other images into ``target``, with patches pre-warped.
+
+    Point k is at ``source_px[k]`` in ``sources[source_index[k]]``; its patch is rotated by
+    ``angles_rad[k]`` (``in_plane_angle_rad(R_target_source)``: pixel offsets turn by
+    ``[[cos, -sin], [sin, cos]]``) and scaled by ``scales[k]`` (source distance over target
+    distance) about the point, copied into a mosaic the size of
+    ``target``, and tracked from there with one ``calcOpticalFlowPyrLK`` call per mosaic,
+    seeded at ``guess_px[k]``. Returns (K, 2) pixels in ``target``, NaN where tracking
+    failed or moved more than ``max_shift_px`` from the guess.
+    """
+    h, w = target.shape[:2]
+    p = patch_px
+    cols, rows = w // p, h // p
+    n = len(source_px)
+    out = np.full((n, 2), np.nan, np.float32)
+    for start in range(0, n, cols * rows):
+        chunk = np.arange(start, min(n, start + cols * rows))
+        mosaic = np.zeros_like(target)
+        p0 = np.zeros((len(chunk), 2), np.float32)
+        for j, k in enumerate(chunk):
+            r, c = divmod(j, cols)
+            sx, sy = (float(v) for v in source_px[k])
+            # patch pixel q = scale * R(angle) (x - s) + centre
+            ang = float(angles_rad[k])
+            sc = float(scales[k])
+            ca, sa = math.cos(ang) * sc, math.sin(ang) * sc
+            centre = (c * p + p / 2.0, r * p + p / 2.0)
+            m = np.array([[ca, -sa, centre[0] - ca * sx + sa * sy],
+                          [sa, ca, centre[1] - sa * sx - ca * sy]])
+            m[:, 2] -= (c * p, r * p)
+            patch = cv2.warpAffine(sources[int(source_index[k])], m, (p, p),
+                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            mosaic[r * p:(r + 1) * p, c * p:(c + 1) * p] = patch
+            p0[j] = centre
+        p1, st, _ = cv2.calcOpticalFlowPyrLK(
+            mosaic, target, p0.reshape(-1, 1, 2),
+            np.asarray(guess_px[chunk], np.float32).reshape(-1, 1, 2).copy(),
+            winSize=(window_px, window_px), maxLevel=levels - 1,
+            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03),
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW, minEigThreshold=min_eig)
+        p1 = p1.reshape(-1, 2)
+        ok = (st.ravel() == 1) & (np.linalg.norm(p1 - guess_px[chunk], axis=1) < max_shift_px)
+        ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+        out[chunk[ok]] = p1[ok]
+    return out

@@ -135,9 +135,16 @@ def initialise_two_view(
     x2 = (b2[idx, :2] / b2[idx, 2:3]).astype(np.float64)
     sigma = sigma_px / focal_px
     thr = 3.0 * sigma
+    flow = np.arccos(np.clip(np.einsum("ij,ij->i", b1[idx], b2[idx]), -1, 1))
+    if float(np.median(flow)) < 2.0 * sigma:
+        return None  # the views are the same
     cv2.setRNGSeed(seed)
-    h, _ = cv2.findHomography(x1, x2, cv2.RANSAC, 2.0 * thr, maxIters=500, confidence=0.999)
-    e, _ = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.RANSAC, 0.999, thr)
+    try:
+        h, _ = cv2.findHomography(x1, x2, cv2.RANSAC, 2.0 * thr, maxIters=500,
+                                  confidence=0.999)
+        e, _ = cv2.findEssentialMat(x1, x2, np.eye(3), cv2.RANSAC, 0.999, thr)
+    except cv2.error:
+        return None
     bb1, bb2 = b1[idx], b2[idx]
     score_h = _score(_homography_errors(h, bb1, bb2), sigma) if h is not None else 0.0
     if e is not None and e.shape != (3, 3):

@@ -52,14 +52,13 @@ def residuals_and_jacobians(
         pc = points @ rot.T + trans
     else:
         pc = np.matmul(rot, points[:, :, None])[:, :, 0] + trans
-    dist = np.maximum(np.sqrt(np.einsum("kj,kj->k", pc, pc)), 1e-12)
+    dist = np.maximum(np.sqrt((pc * pc).sum(axis=1)), 1e-12)
     ph = pc / dist[:, None]
     bph = np.matmul(bases, ph[:, :, None])[:, :, 0]  # (K, 2)
     e = focal_px * bph
     # bearing = e1 x e2; cos(angle to bearing) from the tangent components
     b = np.cross(bases[:, 0], bases[:, 1]) if bearings is None else bearings
-    in_front = (1.0 - np.einsum("ki,ki->k", bph, bph) > 0.25) & (
-        np.einsum("kj,kj->k", b, ph) > 0.0)
+    in_front = (1.0 - (bph * bph).sum(axis=1) > 0.25) & ((b * ph).sum(axis=1) > 0.0)
     if not with_jacobians:
         z = np.zeros((0,))
         return e, z, z, in_front

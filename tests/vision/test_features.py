@@ -64,3 +64,41 @@ def test_orb_descriptors_are_rotation_invariant(frame):
     ang = orientation_deg(turned, moved[inside]) - orientation_deg(frame, c.pixels[inside])
     # image rotation by +40 degrees (counter-clockwise on screen) turns the centroid by -40
     assert np.median((ang + 40.0 + 180.0) % 360.0 - 180.0) == pytest.approx(0.0, abs=3.0)
+
+
+def test_patch_klt_undoes_yaw_between_views():
+    import math
+
+    from sim.camera import quat_to_rot
+    from vision.camera import R_BODY_CAM
+    from vision.features import in_plane_angle_rad, klt_from_patches
+
+    world = make_world(WorldConfig(kind="outdoor", seed=1, size_texels=1024))
+    ren = CameraRenderer(CAL, world, seed=0, noise_std=1.0)
+
+    def q(yaw):
+        return np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+
+    pos = np.array([0.0, 0.0, -1.5])
+    a = ren.render(pos, q(0.0))
+    src = detect_fast_grid(a, 100, border_px=40).pixels
+    for yaw in (1.2, -2.0):
+        b = ren.render(pos, q(yaw))
+        r_ba = (quat_to_rot(q(yaw)) @ R_BODY_CAM).T @ (quat_to_rot(q(0.0)) @ R_BODY_CAM)
+        truth = CAL.project(CAL.unproject(src) @ r_ba.T)
+        ok = CAL.in_image(truth, 20.0)
+        n = int(ok.sum())
+        guess = truth[ok] + np.random.default_rng(0).normal(0, 2.0, (n, 2))
+        ang = in_plane_angle_rad(r_ba)
+        assert ang == pytest.approx(-yaw)
+        got = klt_from_patches([a], np.zeros(n, int), src[ok], np.full(n, ang), np.ones(n), b,
+                               guess)
+        good = np.isfinite(got).all(axis=1)
+        assert good.mean() > 0.9
+        assert np.median(np.linalg.norm(got[good] - truth[ok][good], axis=1)) < 0.1
+        # without turning the patches most of them fail or land wrong
+        plain = klt_from_patches([a], np.zeros(n, int), src[ok], np.zeros(n), np.ones(n), b,
+                                 guess)
+        fine = np.isfinite(plain).all(axis=1)
+        fine[fine] &= np.linalg.norm(plain[fine] - truth[ok][fine], axis=1) < 0.5
+        assert fine.mean() < 0.5

@@ -1,0 +1,213 @@
+"""End-to-end tracking on rendered flights (issue 4, "Done when")."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sim.camera import CameraRenderer, Waypoint, demo_waypoints
+from sim.world import PoorRegion, WorldConfig, make_world
+from tests.vision.conftest import fly, tracked_pairs
+from vision.evaluation import absolute_trajectory_error, path_length
+from vision.mapper import Mapper
+from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality
+
+
+def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_renderer):
+    wps = demo_waypoints(60.0, height_m=3.0, seed=0)
+    tracker = Tracker(camera, threaded_mapper=False)
+    samples, results = fly(tracker, outdoor_renderer, wps)
+    after = [r for s, r in zip(samples, results, strict=True) if s.time_usec > 3.5e6]
+    assert len(after) >= 1200
+    assert all(r.quality is not TrackingQuality.LOST for r in after)
+    assert np.mean([r.quality is TrackingQuality.GOOD for r in after]) > 0.95
+    est, gt = tracked_pairs(samples, results, 3.55)
+    flown = path_length(gt)
+    # the flight has hover, climbs, translations at up to 1 m/s and yaw turns
+    speeds = [np.linalg.norm(s.vel_ned_mps) for s in samples]
+    yaw_span = max(w.yaw_rad for w in wps) - min(w.yaw_rad for w in wps)
+    assert 0.8 < max(speeds) <= 1.0 and yaw_span > 1.0 and flown > 15.0
+    assert np.ptp(gt[:, 2]) > 0.8
+    ate = absolute_trajectory_error(est, gt)
+    assert ate.rmse < 0.01 * flown, (ate.rmse, flown)
+    # covariances are proper and small compared with the map scale
+    cov = after[-1].covariance
+    assert np.all(np.linalg.eigvalsh(cov) > 0) and np.sqrt(cov[0, 0]) < 0.05
+    # the keyframe cap held
+    assert max(r.n_keyframes for r in results) <= tracker.config.mapper.max_keyframes
+    assert tracker.mapper.stats["keyframes_dropped"] > 0
+
+
+def test_uniform_floor_goes_poor_then_lost_then_relocalises(camera):
+    region = PoorRegion("uniform", 4.0, 30.0, -14.0, 14.0)
+    world = make_world(WorldConfig(kind="outdoor", seed=1, texel_m=0.008, size_texels=4096,
+                                   poor_regions=(region,)))
+    ren = CameraRenderer(camera, world, seed=3)
+    h = 1.5
+    wps = [Waypoint(0, (0, 0, -h)), Waypoint(1, (0, 0, -h)), Waypoint(3, (0, 0.3, -h)),
+           Waypoint(4, (0, 0.3, -h)), Waypoint(14, (8, 0.3, -h)), Waypoint(15, (8, 0.3, -h)),
+           Waypoint(22, (0, 0.3, -h))]
+    uu, vv = np.meshgrid(np.arange(0, 752, 16), np.arange(0, 480, 16))
+    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    uniform = []
+
+    def frac(s, r):
+        g = ren.ground_point(s.pos_ned_m, s.q_wxyz, pix)
+        uniform.append(float(region.contains(g[:, 0], g[:, 1]).mean()))
+
+    tracker = Tracker(camera, threaded_mapper=False)
+    samples, results = fly(tracker, ren, wps, rate_hz=10.0, on_frame=frac)
+    t = np.array([s.time_usec for s in samples]) / 1e6
+    q = [r.quality for r in results]
+    uni = np.array(uniform)
+    # the view becomes uniform (>= 99 % of it) on the way out
+    t_uniform = t[np.argmax((uni >= 0.99) & (t < 15))]
+    first_lost = next(i for i, r in enumerate(results)
+                      if t[i] > 4 and r.quality is TrackingQuality.LOST)
+    assert t[first_lost] <= t_uniform + 0.5
+    # poor came first, and no pose before the loss was wrong
+    assert TrackingQuality.POOR in q[:first_lost]
+    est, gt = tracked_pairs(samples[:first_lost], results[:first_lost], 3.55)
+    ate = absolute_trajectory_error(est, gt)
+    usable = [r for s, r in zip(samples[:first_lost], results[:first_lost], strict=True)
+              if r.quality is not TrackingQuality.LOST and s.time_usec >= 3.55e6]
+    sigma_m = np.array([np.sqrt(np.trace(r.covariance[:3, :3])) for r in usable])
+    sigma_m *= ate.alignment.scale
+    # every pose given out is within its own stated uncertainty, and small
+    assert np.all(ate.errors < 3.0 * sigma_m + 0.005)
+    assert ate.max < 0.05 and ate.median < 0.005
+    # back over texture: relocalised against the stored keyframes, no reset
+    back = [i for i in range(first_lost, len(results)) if results[i].relocalised]
+    assert back, "never relocalised"
+    i_back = back[0]
+    assert uni[i_back] < 0.9 and results[-1].quality is TrackingQuality.GOOD
+    assert all(r.reset_count == 0 for r in results)
+    # the relocalised poses agree with the map built before the loss
+    est2, gt2 = tracked_pairs(samples[i_back:], results[i_back:])
+    err = np.linalg.norm(ate.alignment.apply(est2) - gt2, axis=1)
+    assert np.median(err) < 0.05
+
+
+def _cap_flight(duration_s, h=2.0, seed=5):
+    """Long exploring flight: a lawnmower over new ground, nothing revisited for long."""
+    rng = np.random.default_rng(seed)
+    wps = [Waypoint(0, (0, 0, -h)), Waypoint(1, (0, 0, -h)), Waypoint(3.5, (0, 0.5, -h)),
+           Waypoint(4, (0, 0.5, -h))]
+    t, y, x = 4.0, 0.5, 0.0
+    while t < duration_s:
+        x += 8.0
+        t += 15.0  # min-jerk peak speed 1.875 * 8 / 15 = 1.0 m/s
+        wps.append(Waypoint(t, (x, y, -h), float(rng.uniform(-0.3, 0.3))))
+        y = -y
+        t += 2.0
+        wps.append(Waypoint(t, (x, y, -h), float(rng.uniform(-0.3, 0.3))))
+    return wps
+
+
+def _rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _check_cap(camera, renderer, duration_s, rate_hz, cap):
+    cfg = TrackerConfig()
+    cfg = replace(cfg, mapper=replace(cfg.mapper, max_keyframes=cap))
+    tracker = Tracker(camera, cfg, threaded_mapper=False)
+    rss = []
+    times = []
+
+    def rec(s, r):
+        times.append(r.processing_time_s)
+        if len(times) % 50 == 0:
+            rss.append(_rss_mb())
+
+    samples, results = fly(tracker, renderer, _cap_flight(duration_s), rate_hz, on_frame=rec)
+    after = [r for r in results if r.state is TrackerState.TRACKING]
+    assert len(after) > 0.95 * len(results) - 5 * rate_hz
+    assert max(r.n_keyframes for r in results) <= cap
+    assert tracker.mapper.stats["keyframes_dropped"] >= 3 * cap
+    n_pts = np.array([r.n_map_points for r in after])
+    assert n_pts.max() <= 300 * cap
+    third = len(after) // 3
+    # map size, time per frame and memory stay flat
+    assert np.median(n_pts[-third:]) < 1.5 * np.median(n_pts[third:2 * third])
+    tt = np.array(times[-len(after):])
+    assert np.median(tt[-third:]) < 1.5 * np.median(tt[third:2 * third])
+    k = len(rss) // 3
+    assert max(rss[-k:]) - max(rss[k:2 * k]) < 40.0
+    est, gt = tracked_pairs(samples, results, 3.55)
+    return tracker, est, gt
+
+
+def test_keyframe_cap_holds_and_cost_stays_flat(camera, outdoor_renderer):
+    _check_cap(camera, outdoor_renderer, 36.0, 10.0, cap=4)
+
+
+@pytest.mark.skipif(os.environ.get("MONOFLIGHT_SLOW") != "1",
+                    reason="5-minute flight; set MONOFLIGHT_SLOW=1")
+def test_keyframe_cap_over_a_5_minute_flight(camera, outdoor_renderer):
+    _check_cap(camera, outdoor_renderer, 300.0, 20.0, cap=12)
+
+
+def test_tracking_never_waits_for_the_mapper(camera, outdoor_renderer, monkeypatch):
+    slow = 0.4
+    real = Mapper._process
+
+    def slow_process(self, req, epoch):
+        time.sleep(slow)
+        real(self, req, epoch)
+
+    monkeypatch.setattr(Mapper, "_process", slow_process)
+    tracker = Tracker(camera, threaded_mapper=True)
+    busy_times, offered = [], []
+
+    def rec(s, r):
+        if tracker.mapper.busy:
+            busy_times.append(r.processing_time_s)
+        offered.append(r.keyframe_requested)
+
+    wps = [Waypoint(0, (0, 0, -2.0)), Waypoint(1, (0, 0, -2.0)), Waypoint(3.5, (0, 0.5, -2.0)),
+           Waypoint(4, (0, 0.5, -2.0)), Waypoint(9, (2.5, 0.5, -2.0))]
+    try:
+        samples, results = fly(tracker, outdoor_renderer, wps, on_frame=rec)
+    finally:
+        tracker.close()
+    assert len(busy_times) > 20  # many frames were tracked while the mapper worked
+    assert max(busy_times) < slow / 2
+    assert all(r.quality is not TrackingQuality.LOST for r in results[75:])
+    assert sum(offered) >= 2 and tracker.mapper.stats["keyframes_added"] >= 3
+
+
+def test_reset_and_reinitialise(camera, outdoor_renderer):
+    tracker = Tracker(camera, threaded_mapper=False)
+    wps = [Waypoint(0, (0, 0, -2.0)), Waypoint(1, (0, 0, -2.0)), Waypoint(3.5, (0, 0.5, -2.0)),
+           Waypoint(4.5, (0, 0.5, -2.0))]
+    _, results = fly(tracker, outdoor_renderer, wps)
+    assert results[-1].quality is TrackingQuality.GOOD and results[-1].reset_count == 0
+    tracker.reset()
+    img = outdoor_renderer.render(np.array([0.0, 0.5, -2.0]), np.array([1.0, 0, 0, 0]))
+    r = tracker.process(img, 5_000_000)
+    assert r.state is TrackerState.NOT_INITIALISED and r.quality is TrackingQuality.LOST
+    assert r.reset_count == 1 and r.n_keyframes == 0 and r.n_map_points == 0
+    assert np.isnan(r.position_map).all()
+    _, results = fly(tracker, outdoor_renderer, wps)
+    assert results[-1].quality is TrackingQuality.GOOD and results[-1].reset_count == 1
+
+
+def test_initialisation_needs_motion_and_frames_must_match(camera, outdoor_renderer):
+    tracker = Tracker(camera, threaded_mapper=False)
+    assert not tracker.finish_initialisation().success
+    tracker.start_initialisation()
+    img = outdoor_renderer.render(np.array([0.0, 0.0, -2.0]), np.array([1.0, 0, 0, 0]))
+    for i in range(5):
+        tracker.process(img, i * 50_000)
+    res = tracker.finish_initialisation()
+    assert not res.success and "sideways" in res.message
+    with pytest.raises(ValueError, match="does not match"):
+        tracker.process(np.zeros((240, 376), np.uint8), 0)
+    with pytest.raises(ValueError, match="uint8"):
+        tracker.process(np.zeros((480, 752), np.float32), 0)
