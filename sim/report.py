@@ -63,9 +63,14 @@ def _rms(a: np.ndarray) -> float:
 
 
 def hover_mask(t_s: np.ndarray, sc: Scenario) -> np.ndarray:
-    """Samples inside the hover phase and outside every disturbance response."""
+    """Samples inside the hover phase and outside every push/pull response.
+
+    Gusts stay in: they are the outdoor environment the hover RMS is measured in.
+    """
     m = (t_s >= sc.hover_start_s) & (t_s < sc.land_at_s)
     for d in sc.timeline:
+        if d.kind == "gust":
+            continue
         a = sc.hover_start_s + d.t_s
         b = sc.hover_start_s + d.end_s + RECOVERY_S
         m &= ~((t_s >= a) & (t_s < b))

@@ -20,8 +20,8 @@ SCENARIO = {
     "takeoff_alt_m": 1.0,
     "settle_s": 5.0,
     "hover_s": 8.0,
-    "timeline": [{"t_s": 3.0, "type": "impulse", "axis": "y", "force_n": 10.0,
-                  "duration_s": 0.1}],
+    "timeline": [{"t_s": 3.0, "type": "impulse", "axis": "y", "force_n": 15.0,
+                  "duration_s": 0.15}],
 }
 
 
