@@ -143,17 +143,29 @@ class Mixer:
             k_rp = self._max_scale([0.0] * len(d), x)
             if k_rp < 1.0:
                 x = [v * k_rp for v in x]
-            y = [yw[i] / d[i] for i in idx]
-            k_y = self._max_scale(x, y) if k_rp >= 1.0 else 0.0
-            xs = [x[i] + k_y * y[i] for i in idx]
             w = self._w
-            s_lo = max(-v for v in xs)
-            s_hi = min(w[i] - xs[i] for i in idx)
+            s_lo = max(-v for v in x)
+            s_hi = min(w[i] - x[i] for i in idx)
             s = thrust_n
             if s > s_hi:
                 s = s_hi
             if s < s_lo:
                 s = s_lo
+            y = [yw[i] / d[i] for i in idx]
+            k_y = 1.0 if k_rp >= 1.0 else 0.0
+            for i in idx:  # largest yaw scale with 0 <= x + k y + s <= w for every rotor
+                yi = y[i]
+                if yi > 0.0:
+                    lim = (w[i] - x[i] - s) / yi
+                elif yi < 0.0:
+                    lim = (x[i] + s) / -yi
+                else:
+                    continue
+                if lim < k_y:
+                    k_y = lim
+            if k_y < 0.0:
+                k_y = 0.0
+            xs = [x[i] + k_y * y[i] for i in idx]
             t = [d[i] * (xs[i] + s) for i in idx]
         fac = self.thr_mdl_fac
         out = []

@@ -60,9 +60,9 @@ _TABLE: list[Param] = [
     _p("OBS_XY_P1", -3.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 1"),
     _p("OBS_XY_P2", -4.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 2"),
     _p("OBS_XY_P3", -5.0, -200.0, -0.05, "rad/s", "Observer x/y error-dynamics pole 3"),
-    _p("OBS_Z_P1", -3.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 1"),
-    _p("OBS_Z_P2", -4.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 2"),
-    _p("OBS_Z_P3", -5.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 3"),
+    _p("OBS_Z_P1", -2.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 1"),
+    _p("OBS_Z_P2", -2.5, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 2"),
+    _p("OBS_Z_P3", -3.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 3"),
     _p("OBS_TIMEOUT", 0.5, 0.05, 10.0, "s", "No position input for this long: coast (hold)"),
     _p("OBS_DELAY_COMP", 1, 0, 1, "", "Apply position input at its capture time (1) or on "
        "arrival (0)", True),
@@ -74,7 +74,7 @@ _TABLE: list[Param] = [
     _p("MPC_XY_VEL_MAX", 3.0, 0.1, 20.0, "m/s", "Reference velocity limit, horizontal"),
     _p("MPC_Z_VEL_MAX", 1.5, 0.1, 8.0, "m/s", "Reference velocity limit, vertical"),
     # Error controller eq. 16 and NDI eq. 11-14
-    _p("MPC_XY_P", 8.0, 0.0, 100.0, "1/s^2", "Position error gain k_p, horizontal"),
+    _p("MPC_XY_P", 6.0, 0.0, 100.0, "1/s^2", "Position error gain k_p, horizontal"),
     _p("MPC_XY_VEL_P", 5.0, 0.0, 50.0, "1/s", "Velocity error gain k_d, horizontal"),
     _p("MPC_Z_P", 12.0, 0.0, 200.0, "1/s^2", "Position error gain k_p, vertical"),
     _p("MPC_Z_VEL_P", 7.0, 0.0, 50.0, "1/s", "Velocity error gain k_d, vertical"),
@@ -82,7 +82,7 @@ _TABLE: list[Param] = [
        "(0: the paper's PD law); removes offsets from model errors and steady wind"),
     _p("MPC_Z_I", 3.0, 0.0, 50.0, "1/s^3", "Position error integral gain, vertical"),
     _p("MPC_I_LIM", 2.0, 0.0, 10.0, "m/s^2", "Limit of each integral term's acceleration"),
-    _p("MPC_I_ZONE", 0.1, 0.0, 10.0, "m", "Integrate an axis only while its error is below "
+    _p("MPC_I_ZONE", 0.03, 0.0, 10.0, "m", "Integrate an axis only while its error is below "
        "this (no wind-up from pushes and steps)"),
     _p("MPC_TILTMAX_AIR", 35.0, 5.0, 80.0, "deg", "Maximum tilt commanded by NDI"),
     _p("MPC_THR_MIN", 0.08, 0.0, 0.5, "", "Minimum collective thrust, fraction of maximum"),

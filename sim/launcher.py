@@ -282,6 +282,8 @@ def run(args: argparse.Namespace) -> int:
                       out / "mocap.log")
         children.append(mocap)
         driver = ScenarioDriver(sc, ports)
+        print(f"sitl: flying {sc.name} (seed {sc.seed}); logs in {out}", file=sys.stderr,
+              flush=True)
         try:
             driver.serve(ports.sync)
         except (LaunchError, OSError) as exc:

@@ -136,32 +136,38 @@ def test_infeasible_roll_pitch_is_scaled_keeping_its_ratio(name, heading, scale,
     assert az == pytest.approx(0.0, abs=1e-9)
 
 
-def test_yaw_scaled_to_the_largest_value_that_fits():
+def test_yaw_scaled_to_the_largest_value_that_fits_without_moving_the_collective():
     mixer = Mixer(quad_x(ARM, KM, CT), thr_mdl_fac=0.0)
-    # hover thrust, small roll, huge yaw: yaw is cut to what the spread allows
+    # hover thrust, small roll, huge yaw: yaw is cut to what fits at the same collective
     out = mixer.mix(12.7, (0.1, 0.0, 5.0))
     thrust, (tx, ty, tz) = mixer.allocate(out)
+    assert thrust == pytest.approx(12.7)
     assert (tx, ty) == pytest.approx((0.1, 0.0))
     assert 0.0 < tz < 5.0
-    assert max(out) == pytest.approx(1.0) and min(out) == pytest.approx(0.0)
-    # one more bit of yaw would not fit: spread of the commands is exactly 1
-    assert max(out) - min(out) == pytest.approx(1.0)
+    # one more bit of yaw would not fit: a rotor sits at a bound
+    assert min(out) == pytest.approx(0.0, abs=1e-9) or max(out) == pytest.approx(1.0)
 
 
-def test_collective_gives_way_last_at_full_and_zero_thrust():
+def test_collective_gives_way_to_roll_and_pitch_and_yaw_gives_way_to_the_collective():
     mixer = Mixer(quad_x(ARM, KM, CT), thr_mdl_fac=0.0)
     torque = (0.3, -0.2, 0.05)
-    # far too much thrust: torques kept, thrust reduced to what fits
+    # far too much thrust: roll and pitch kept, thrust reduced to what fits
     out = mixer.mix(100.0, torque)
     thrust, tq = mixer.allocate(out)
     assert mixer.saturated
-    assert np.allclose(tq, torque)
+    assert np.allclose(tq[:2], torque[:2])
     assert thrust < 4 * CT and max(out) == pytest.approx(1.0)
-    # zero thrust: the collective is raised so that the torques can be produced
+    # zero thrust: the collective is raised for roll and pitch only, never for yaw
     out = mixer.mix(0.0, torque)
     thrust, tq = mixer.allocate(out)
-    assert np.allclose(tq, torque)
+    assert np.allclose(tq[:2], torque[:2])
+    assert 0.0 <= tq[2] <= torque[2] + 1e-12
     assert min(out) == pytest.approx(0.0)
+    rp_only = mixer.allocate(mixer.mix(0.0, (0.3, -0.2, 0.0)))[0]
+    assert thrust == pytest.approx(rp_only)
+    # a pure yaw demand at low thrust adds no thrust at all
+    out = mixer.mix(2.5, (0.0, 0.0, 0.3))
+    assert mixer.allocate(out)[0] == pytest.approx(2.5)
 
 
 def test_thrust_model_factor_inverts_exactly():
