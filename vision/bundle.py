@@ -124,6 +124,8 @@ def bundle_adjust(
         hpl_dense[prob.obs_pt[fo], o_slot[fo]] = hpl
         improved = False
         for _attempt in range(6):
+            if should_yield is not None and _attempt:
+                should_yield()
             hll_d = hll + lam * (np.diagonal(hll, axis1=1, axis2=2)[:, :, None] * np.eye(3)
                                  + 1e-9 * np.eye(3))
             hll_inv = np.linalg.inv(hll_d)

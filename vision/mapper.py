@@ -5,7 +5,8 @@ refused while the mapper is busy) and reads the latest :class:`vision.map.MapSna
 :attr:`Mapper.snapshot`. With ``threaded=True`` a worker thread does the work and yields to
 the tracker: between steps it waits while a frame is being tracked (the tracker brackets
 each frame with :meth:`tracking_started` / :meth:`tracking_finished`), so on one core the
-mapper runs in the gaps between frames, as PTAM's does. With ``threaded=False`` requests are
+mapper runs in the gaps between frames, as PTAM's does (the worker thread also lowers its
+own OS priority, ``MapperConfig.thread_nice``). With ``threaded=False`` requests are
 processed at once in the caller's thread (deterministic, for tests and offline runs).
 
 Steps per keyframe: insert it with the tracker's inlier observations; enforce the keyframe
@@ -18,6 +19,7 @@ keyframes that see those points fixed; drop observations and points with large e
 
 from __future__ import annotations
 
+import os
 import queue
 import sys
 import threading
@@ -54,6 +56,7 @@ class MapperConfig:
     max_error_px: float = 3.0
     klt_window_px: int = 15
     klt_levels: int = 3
+    thread_nice: int = 10
 
 
 @dataclass(frozen=True)
@@ -211,6 +214,12 @@ class Mapper:
             raise _Abort
 
     def _run(self) -> None:
+        # a lower OS priority for this thread only (Linux: per-thread nice), so that on a
+        # shared core the scheduler favours the tracking thread
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.config.thread_nice)
+        except (AttributeError, OSError, PermissionError):
+            pass
         while True:
             req = self._queue.get()
             if req is None:
@@ -321,8 +330,10 @@ class Mapper:
         budget = max(0, min(cfg.max_new_points, 300 - len(existing)))
         if budget < 10:
             return
+        self._checkpoint(epoch)
         corners = detect_fast_grid(kf.image, max_features=budget, threshold=cfg.fast_threshold,
                                    exclude_px=existing, min_distance_px=10.0)
+        self._checkpoint(epoch)
         if len(corners) == 0:
             return
         px = corners.pixels
@@ -347,6 +358,7 @@ class Mapper:
         ok = np.isfinite(p1).all(axis=1)
         if ok.sum() < 5:
             return
+        self._checkpoint(epoch)
         back = klt_from_patches([pair.image], np.zeros(int(ok.sum()), np.int64), p1[ok],
                                 np.full(int(ok.sum()), -ang), 1.0 / scale[ok], kf.image, px[ok],
                                 window_px=cfg.klt_window_px, levels=2, patch_px=64,
@@ -376,6 +388,7 @@ class Mapper:
             return
         px, p1, pts_kf = px[good], p1[good], pts_kf[good]
         pts_map = kf.pose.inverse().apply(pts_kf)
+        self._checkpoint(epoch)
         desc, have = orb_descriptors(kf.image, px)
         d_of = {int(i): desc[j] for j, i in enumerate(have)}
         with self._lock:

@@ -124,11 +124,13 @@ def refine_pose(
     iterations: tuple[int, int] = (5, 5),
     sigma_floor_px: float = 0.5,
     bases: np.ndarray | None = None,
+    coarse_points: int = 60,
 ) -> PoseRefinement:
     """Refine ``T_cam_map`` from 3D-2D correspondences with outliers, coarse to fine.
 
     Stage 1 (coarse): Huber weights with threshold ``huber_px`` starting at ``initial``
-    (the motion model's prediction). Stage 2 (fine): Tukey biweight with scale
+    (the motion model's prediction), on ``coarse_points`` of the points taken evenly through
+    the list. Stage 2 (fine): all points, Tukey biweight with scale
     ``max(tukey_min_px, 4.685 sigma)``, sigma from the median residual.
     ``points_map`` (N, 3), ``bearings`` (N, 3).
     Inliers are the points with a final error below ``max(inlier_px, 2.5 sigma)``.
@@ -144,10 +146,15 @@ def refine_pose(
     err = np.full(n, np.inf)
     if n < 3:
         return PoseRefinement(pose, np.zeros(n, bool), err, np.eye(6) * 1e6, np.inf, False, 0)
+    # coarse stage on an even subset of the points (PTAM's coarse-to-fine), fine on all
+    coarse = np.arange(n) if n <= 2 * coarse_points else np.linspace(
+        0, n - 1, coarse_points).astype(np.int64)
     for stage, n_it in enumerate(iterations):
+        sub = coarse if stage == 0 else slice(None)
+        xs, bs, bes = x[sub], bb[sub], bear[sub]
         for _ in range(n_it):
-            e, jp, _, front = residuals_and_jacobians(pose.rotation, pose.translation, x, bb,
-                                                      focal_px, bearings=bear)
+            e, jp, _, front = residuals_and_jacobians(pose.rotation, pose.translation, xs, bs,
+                                                      focal_px, bearings=bes)
             err = np.linalg.norm(e, axis=1)
             if stage == 0:
                 w = _weights(err, "huber", huber_px)
@@ -166,8 +173,8 @@ def refine_pose(
                 break
             pose = pose.retract(dx)
             it_total += 1
-            if np.linalg.norm(dx[:3]) < 1e-5 * scale and np.linalg.norm(dx[3:]) < 1e-5:
-                converged = True
+            if np.linalg.norm(dx[:3]) < 5e-5 * scale and np.linalg.norm(dx[3:]) < 5e-5:
+                converged = stage == len(iterations) - 1
                 break
     e, jp, _, front = residuals_and_jacobians(pose.rotation, pose.translation, x, bb, focal_px,
                                               bearings=bear)

@@ -79,8 +79,8 @@ class TrackerConfig:
     poor_min_inliers: int = 20
     poor_min_fraction: float = 0.3
     inlier_px: float = 2.5
-    max_acquire_per_frame: int = 60
-    refresh_per_frame: int = 20
+    max_acquire_per_frame: int = 30
+    refresh_per_frame: int = 10
     refresh_age_frames: int = 40
     acquire_max_tilt_deg: float = 25.0
     acquire_scale_range: tuple[float, float] = (0.7, 1.45)
@@ -136,6 +136,15 @@ class TrackResult:
 
 
 @dataclass(frozen=True)
+class TrackedPoints:
+    """Map points tracked in the last frame: ids (N,), pixels (N, 2), map positions (N, 3)."""
+
+    point_ids: np.ndarray
+    pixels: np.ndarray
+    positions_map: np.ndarray
+
+
+@dataclass(frozen=True)
 class InitialisationResult:
     """Outcome of :meth:`Tracker.finish_initialisation`."""
 
@@ -168,6 +177,8 @@ class Tracker:
         self.relocaliser = Relocaliser(camera, seed=seed)
         self._rng = np.random.default_rng(seed)
         self.reset_count = 0
+        # cumulative seconds since the start of the last tracked frame at each stage
+        self.last_timing_s: dict[str, float] = {}
         self._clear()
 
     # ------------------------------------------------------------------ control
@@ -198,6 +209,16 @@ class Tracker:
     def close(self) -> None:
         """Stop the mapping thread."""
         self.mapper.close()
+
+    @property
+    def pose_cam_map(self) -> Pose | None:
+        """Current ``T_cam_map`` (None before initialisation)."""
+        return self._pose
+
+    def tracked(self) -> TrackedPoints:
+        """Copies of the points tracked in the last frame (for display and tools)."""
+        return TrackedPoints(self._ids.copy(), self._px.astype(np.float64),
+                             self._pos.copy())
 
     def start_initialisation(self) -> None:
         """PTAM step 1: the next processed frame becomes the first keyframe."""
@@ -351,8 +372,11 @@ class Tracker:
     def _track(self, image: np.ndarray,
                prev_img: np.ndarray, time_usec: int, t0: float) -> TrackResult:
         cfg = self.config
+        tm = self.last_timing_s
+        tm.clear()
         snap = self.mapper.snapshot
         self._sync_snapshot(snap)
+        tm["sync"] = time.perf_counter() - t0
         pred = self._predict()
         n_att = len(self._ids)
         if n_att < cfg.poor_min_inliers:
@@ -361,10 +385,12 @@ class Tracker:
         bad = ~np.isfinite(guess).all(axis=1)
         guess[bad] = self._px[bad]
         p1, ok = self._klt(prev_img, image, self._px, guess, cfg.klt_levels)
+        tm["klt"] = time.perf_counter() - t0
         if ok.sum() < cfg.poor_min_inliers:
             return self._lose(time_usec, n_att, t0)
         rays = self.camera.unproject(p1[ok])
         ref = refine_pose(self._pos[ok], rays, pred, self.focal_px, inlier_px=cfg.inlier_px)
+        tm["pose"] = time.perf_counter() - t0
         inl = np.zeros(n_att, bool)
         inl[np.flatnonzero(ok)[ref.inliers]] = True
         n_in = int(inl.sum())
@@ -383,6 +409,7 @@ class Tracker:
         self._ids, self._px = self._ids[inl], p1[inl].astype(np.float32)
         self._age, self._pos = self._age[inl] + 1, self._pos[inl]
         self._acquire(image, snap)
+        tm["acquire"] = time.perf_counter() - t0
         kf_req = False
         self._frames_since_kf += 1
         if quality is TrackingQuality.GOOD and self._want_keyframe(snap):
@@ -390,6 +417,7 @@ class Tracker:
                 image, self._pose, time_usec, self._ids.copy(), self._px.astype(np.float64)))
             if kf_req:
                 self._frames_since_kf = 0
+        tm["keyframe"] = time.perf_counter() - t0
         return self._result(time_usec, quality, n_att, n_in, ref.covariance, t0, kf_req)
 
     def _lose(self, time_usec: int, n_att: int, t0: float) -> TrackResult:

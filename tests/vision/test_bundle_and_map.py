@@ -48,7 +48,7 @@ def test_bundle_adjustment_recovers_poses_and_points():
     assert np.median(np.linalg.norm(res.points - x, axis=1)) < 0.8 * np.median(
         np.linalg.norm(x0 - x, axis=1))
     assert np.median(res.errors_px) < 1.0
-    assert len(calls) == res.iterations  # yields once per iteration
+    assert len(calls) >= res.iterations  # yields at least once per iteration
 
 
 def test_bundle_adjustment_downweights_outliers():

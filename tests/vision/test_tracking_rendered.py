@@ -16,13 +16,20 @@ from vision.evaluation import absolute_trajectory_error, path_length
 from vision.mapper import Mapper
 from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality
 
+SLOW = os.environ.get("MONOFLIGHT_SLOW") == "1"
 
-def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_renderer):
+
+@pytest.mark.parametrize("rate_hz", [
+    10.0,  # the paper's VSLAM rate
+    pytest.param(20.0, marks=pytest.mark.skipif(not SLOW, reason="set MONOFLIGHT_SLOW=1")),
+])
+def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_renderer,
+                                                               rate_hz):
     wps = demo_waypoints(60.0, height_m=3.0, seed=0)
     tracker = Tracker(camera, threaded_mapper=False)
-    samples, results = fly(tracker, outdoor_renderer, wps)
+    samples, results = fly(tracker, outdoor_renderer, wps, rate_hz=rate_hz)
     after = [r for s, r in zip(samples, results, strict=True) if s.time_usec > 3.5e6]
-    assert len(after) >= 1200
+    assert len(after) >= 60 * rate_hz
     assert all(r.quality is not TrackingQuality.LOST for r in after)
     assert np.mean([r.quality is TrackingQuality.GOOD for r in after]) > 0.95
     est, gt = tracked_pairs(samples, results, 3.55)
@@ -147,8 +154,7 @@ def test_keyframe_cap_holds_and_cost_stays_flat(camera, outdoor_renderer):
     _check_cap(camera, outdoor_renderer, 36.0, 10.0, cap=4)
 
 
-@pytest.mark.skipif(os.environ.get("MONOFLIGHT_SLOW") != "1",
-                    reason="5-minute flight; set MONOFLIGHT_SLOW=1")
+@pytest.mark.skipif(not SLOW, reason="5-minute flight; set MONOFLIGHT_SLOW=1")
 def test_keyframe_cap_over_a_5_minute_flight(camera, outdoor_renderer):
     _check_cap(camera, outdoor_renderer, 300.0, 20.0, cap=12)
 
