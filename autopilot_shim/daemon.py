@@ -20,6 +20,7 @@ import argparse
 import gc
 import logging
 import math
+import os
 import select
 import socket
 import sys
@@ -39,6 +40,7 @@ MAV_MODE_FLAG_STABILIZE_ENABLED = 16
 MAV_MODE_FLAG_GUIDED_ENABLED = 8
 MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
 HIL_MAG_BITS = 0b111 << 6
+HIL_SENSOR_ID_LO = mavlink.MAVLINK_MSG_ID_HIL_SENSOR & 0xFF
 SPIN_BEFORE_BLOCK = 400  # ~0.2 ms of polling for the next HIL_SENSOR, then block
 HIL_BARO_BIT = 1 << 9
 
@@ -99,6 +101,10 @@ class ShimDaemon:
             self._epoll.register(ln.sock.fileno(), select.EPOLLIN)
             self._link_by_fd[ln.sock.fileno()] = ln
         self.busy_s = 0.0  # time spent handling HIL_SENSOR (PX4 "perf" style counter)
+        self._act_msg = mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 0)
+        self.time_usec = 0
+        # The answer to the next sample (pipelined): motors off until the first tick.
+        self._pending: bytes | None = self._actuators()
         self.hil_parser = Parser()
         self.time_usec = 0
         self.ticks = 0
@@ -293,17 +299,34 @@ class ShimDaemon:
             self.extended_sys_state()
 
     def _actuators(self) -> bytes:
+        """HIL_ACTUATOR_CONTROLS with the current motor outputs, stamped with the time of
+        the sample they were computed from."""
         motors = self.core.motors
-        controls = list(motors) + [0.0] * (16 - len(motors))
-        mode = MAV_MODE_FLAG_SAFETY_ARMED if self.core.commander.armed else 0
-        pkt = self.enc.pack(mavlink.MAVLink_hil_actuator_controls_message(
-            self.time_usec, controls, mode, 0))
+        msg = self._act_msg
+        msg.time_usec = self.time_usec
+        msg.controls = list(motors) + [0.0] * (16 - len(motors))
+        msg.mode = MAV_MODE_FLAG_SAFETY_ARMED if self.core.commander.armed else 0
+        return self.enc.pack(msg)
+
+    def _send_hil(self, pkt: bytes) -> None:
+        try:
+            sent = self.hil.send(pkt)  # ~60 bytes: fits the socket buffer in one go
+        except BlockingIOError:
+            sent = 0
+        if sent < len(pkt):
+            self.hil.setblocking(True)
+            self.hil.sendall(pkt[sent:])
+            self.hil.setblocking(False)
         self._log(pkt)
-        return pkt
 
     # -- main loop --------------------------------------------------------------------
     def _on_sensor(self, m: mavlink.MAVLink_message) -> None:
         t0 = time.perf_counter()
+        if self.pipeline and self._pending is not None:
+            # Answer first, with the outputs already packed at the end of the last tick: the
+            # sim steps while this sample is processed.
+            self._send_hil(self._pending)
+            self._pending = None
         self.time_usec = int(m.time_usec)
         self.poll_udp()  # whatever arrived before this sample applies before this tick
         s = SensorInput(
@@ -315,12 +338,11 @@ class ShimDaemon:
             pressure_alt_m=m.pressure_alt,
             baro_new=bool(m.fields_updated & HIL_BARO_BIT),
         )
+        self.core.tick(s)
         if self.pipeline:
-            self.hil.sendall(self._actuators())
-            self.core.tick(s)
+            self._pending = self._actuators()
         else:
-            self.core.tick(s)
-            self.hil.sendall(self._actuators())
+            self._send_hil(self._actuators())
         self.ticks += 1
         cmd = self.core.commander
         while cmd.events:
@@ -343,6 +365,7 @@ class ShimDaemon:
                 data = hil.recv(65536)
             except BlockingIOError:
                 spins += 1
+                os.sched_yield()  # let a process waiting for this core (the sim) run
                 if spins & 7 == 0:
                     self.poll_udp()
                 if spins > SPIN_BEFORE_BLOCK:
@@ -355,13 +378,17 @@ class ShimDaemon:
             if not data:
                 log.info("simulator closed the link after %d ticks", self.ticks)
                 return
+            if (self._pending is not None and parser.at_frame_start and len(data) > 9
+                    and data[0] == 0xFD and data[7] == HIL_SENSOR_ID_LO and data[8] == 0
+                    and data[9] == 0):
+                # A new HIL_SENSOR is arriving (the sim sends it first in each step): answer
+                # before spending the decode on it; the lockstep accounting is unchanged.
+                self._send_hil(self._pending)
+                self._pending = None
             for m in parser.feed(data):
-                self._log(m.get_msgbuf())
-                mid = m.get_msgId()
-                if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
-                    hil.setblocking(True)
+                if m.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
                     self._on_sensor(m)
-                    hil.setblocking(False)
+                self._log(m.get_msgbuf())
 
     def close(self) -> None:
         """Close sockets and the log."""

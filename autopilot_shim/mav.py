@@ -49,6 +49,11 @@ class Parser:
         self.garbage_bytes = 0
         self._buf = b""
 
+    @property
+    def at_frame_start(self) -> bool:
+        """True when no partial frame is buffered (the next byte fed starts a frame)."""
+        return not self._buf
+
     def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """Parse ``data``; returns the complete, valid messages in it."""
         buf = self._buf + data if self._buf else data

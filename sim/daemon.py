@@ -21,6 +21,7 @@ import gc
 import json
 import logging
 import math
+import os
 import select
 import socket
 import sys
@@ -123,6 +124,8 @@ class SimDaemon:
         self.max_time_us = int(max_time_s * 1e6) if math.isfinite(max_time_s) else 2**62
         self.answer_timeout_s = answer_timeout_s
         self.enc = Encoder(sysid=1, compid=51)
+        self._sensor_msg = mavlink.MAVLink_hil_sensor_message(
+            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         self.parser = Parser()
         self.clients: list[SyncClient] = []
         self.history: deque[Truth] = deque(maxlen=HISTORY_STEPS)
@@ -183,16 +186,23 @@ class SimDaemon:
         log.info("sync client %r connected", c.name)
 
     # -- run --------------------------------------------------------------------------
+    def _truth_at(self, time_usec: int) -> dict[str, Any] | None:
+        """The recorded truth at ``time_usec`` (1 ms steps), or None if not kept."""
+        h = self.history
+        if not h:
+            return None
+        idx = len(h) - 1 - (h[-1].time_usec - time_usec) // 1000
+        if 0 <= idx < len(h) and h[idx].time_usec == time_usec:
+            return truth_dict(h[idx])
+        return None
+
     def _service_sync(self, t_us: int) -> None:
         for c in self.clients:
             while c.wake_us and c.wake_us[0] <= t_us:
                 wake = c.wake_us.pop(0)
                 msg: dict[str, Any] = {"t_us": t_us}
                 if c.want_truth:
-                    back = (t_us - c.delay_us - self.sim.time_usec) // 1000
-                    idx = len(self.history) - 1 + int(back)
-                    if 0 <= idx < len(self.history):
-                        msg["truth"] = truth_dict(self.history[idx])
+                    msg["truth"] = self._truth_at(t_us - c.delay_us)
                 c.sock.sendall((json.dumps(msg) + "\n").encode())
                 reply = _recv_line(c, self.answer_timeout_s)
                 for w in reply.get("wake_us", []):
@@ -207,10 +217,15 @@ class SimDaemon:
     def _send_sensors(self) -> None:
         s = self.sim.sensors()
         a, g, m = s.accel_frd_mps2, s.gyro_frd_rad_s, s.mag_frd_gauss
-        msg = mavlink.MAVLink_hil_sensor_message(
-            s.time_usec, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
-            s.abs_pressure_hpa, 0.0, s.pressure_alt_m, s.temperature_degc, s.fields_updated, 0,
-        )
+        msg = self._sensor_msg  # reused: filling fields is cheaper than a new message
+        msg.time_usec = s.time_usec
+        msg.xacc, msg.yacc, msg.zacc = a
+        msg.xgyro, msg.ygyro, msg.zgyro = g
+        msg.xmag, msg.ymag, msg.zmag = m
+        msg.abs_pressure = s.abs_pressure_hpa
+        msg.pressure_alt = s.pressure_alt_m
+        msg.temperature = s.temperature_degc
+        msg.fields_updated = s.fields_updated
         out = self.enc.pack(msg)
         if self.steps % self.truth_every == 0:
             out += self.enc.pack(self._truth_msg(self.sim.truth))
@@ -254,6 +269,7 @@ class SimDaemon:
                 data = sock.recv(65536)
             except BlockingIOError:
                 spins += 1
+                os.sched_yield()  # let a process waiting for this core (the autopilot) run
                 if spins > SPIN_BEFORE_BLOCK:  # the autopilot is slow: stop burning the core
                     if deadline == 0.0:
                         deadline = time.monotonic() + self.answer_timeout_s
@@ -286,8 +302,6 @@ class SimDaemon:
         gc.set_threshold(100_000, 50, 50)
         wall0 = time.perf_counter()
         self.wait_s = 0.0
-        self.history.append(sim.truth)
-        self._record(sim.truth)
         try:
             while not self._stop:
                 t_us = sim.time_usec
@@ -298,18 +312,23 @@ class SimDaemon:
                 if self._stop:
                     break
                 self._send_sensors()
+                # While the autopilot answers: bookkeeping and the next step's disturbances.
+                truth = sim.truth
+                self.history.append(truth)
+                if self.steps % self.record_every == 0:
+                    self._record(truth)
+                sim.prepare_step()
+                if self.speed > 0:
+                    ahead = t_us * 1e-6 / self.speed - (time.perf_counter() - wall0)
+                    if ahead > 0.002:
+                        time.sleep(ahead)
                 tw = time.perf_counter()
                 cmds, armed = self._wait_actuators()
                 self.wait_s += time.perf_counter() - tw
-                truth = sim.step(cmds, armed)
-                self.history.append(truth)
+                sim.step(cmds, armed)
                 self.steps += 1
-                if self.steps % self.record_every == 0:
-                    self._record(truth)
-                if self.speed > 0:
-                    ahead = truth.time_usec * 1e-6 / self.speed - (time.perf_counter() - wall0)
-                    if ahead > 0.002:
-                        time.sleep(ahead)
+            self.history.append(sim.truth)
+            self._record(sim.truth)
         finally:
             self.wall_s = time.perf_counter() - wall0
 

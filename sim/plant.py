@@ -21,6 +21,9 @@ from sim.jsbsim_model import FT_PER_M, LBS_PER_N, LBSFT_PER_NM, write_aircraft
 
 PA_PER_PSF = 47.880258889
 KELVIN_PER_RANKINE = 5.0 / 9.0
+# Geodetic position and air data change slowly at multirotor speeds (1 cm of climb is
+# 0.12 Pa): read them from JSBSim every 10 ms rather than every 1 ms step.
+SLOW_EVERY = 10
 G0_MPS2 = 9.80665
 
 
@@ -127,8 +130,23 @@ class JsbsimPlant:
             fdm["position/h-sl-ft"],
         )
         n = len(af.rotors)
-        self._rotor_props = [f"external_reactions/rotor{i}/magnitude" for i in range(n)]
+        # Property nodes, looked up once: setting through a node costs a tenth of fdm[name].
+        pm = fdm.get_property_manager()
+
+        def node(name: str) -> jsbsim.FGPropertyNode:
+            nd = pm.get_node(name)
+            if nd is None:
+                raise RuntimeError(f"JSBSim model has no property {name}")
+            return nd
+
+        self._rotor_nodes = [node(f"external_reactions/rotor{i}/magnitude") for i in range(n)]
+        self._yaw_node = node("external_reactions/rotor_yaw/magnitude-lbsft")
+        self._push_nodes = [node(f"external_reactions/push_{a}/magnitude")
+                            for a in ("north", "east", "down")]
         self.time_usec = 0
+        self._push: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._slow: tuple[float, float, float, float, float] = (0.0,) * 5
+        self._slow_age = SLOW_EVERY
         self._last_vel = (0.0, 0.0, 0.0)
         self._accel_ned = (0.0, 0.0, 0.0)
 
@@ -171,14 +189,14 @@ class JsbsimPlant:
         push_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ) -> None:
         """Apply rotor forces [N], summed yaw torque [N m] and a NED push [N]; advance 1 ms."""
-        fdm = self.fdm
-        for prop, f in zip(self._rotor_props, rotor_thrust_n, strict=True):
-            fdm[prop] = f * LBS_PER_N
-        fdm["external_reactions/rotor_yaw/magnitude-lbsft"] = yaw_torque_nm * LBSFT_PER_NM
-        fdm["external_reactions/push_north/magnitude"] = push_ned_n[0] * LBS_PER_N
-        fdm["external_reactions/push_east/magnitude"] = push_ned_n[1] * LBS_PER_N
-        fdm["external_reactions/push_down/magnitude"] = push_ned_n[2] * LBS_PER_N
-        fdm.run()
+        for node, f in zip(self._rotor_nodes, rotor_thrust_n, strict=True):
+            node.set_double_value(f * LBS_PER_N)
+        self._yaw_node.set_double_value(yaw_torque_nm * LBSFT_PER_NM)
+        if push_ned_n != self._push:  # usually zero: skip three property writes per step
+            for node, f in zip(self._push_nodes, push_ned_n, strict=True):
+                node.set_double_value(f * LBS_PER_N)
+            self._push = push_ned_n
+        self.fdm.run()
         self.time_usec += 1000
 
     def truth(self) -> Truth:
@@ -201,6 +219,15 @@ class JsbsimPlant:
             (fdm["position/from-start-neu-e-ft"] - self._pos0_neu_ft[1]) * m,
             -(h_ft - self._ground_ft) * m,
         )
+        self._slow_age += 1
+        if self._slow_age >= SLOW_EVERY:
+            self._slow_age = 0
+            self._slow = (fdm["position/lat-geod-deg"], fdm["position/long-gc-deg"],
+                          fdm["atmosphere/P-psf"] * PA_PER_PSF,
+                          fdm["atmosphere/T-R"] * KELVIN_PER_RANKINE - 273.15,
+                          float(fdm["contact/unit/WOW"] or fdm["contact/unit[1]/WOW"]
+                                or fdm["contact/unit[2]/WOW"] or fdm["contact/unit[3]/WOW"]))
+        lat, lon, pressure, temperature, wow = self._slow
         q = quat_from_euler(fdm["attitude/phi-rad"], fdm["attitude/theta-rad"],
                             fdm["attitude/psi-rad"])
         if q[0] < 0.0:  # one hemisphere: JSBSim reports psi in [0, 2 pi)
@@ -216,13 +243,12 @@ class JsbsimPlant:
                                      fdm["accelerations/a-pilot-y-ft_sec2"] * m,
                                      fdm["accelerations/a-pilot-z-ft_sec2"] * m),
             accel_ned_mps2=self._accel_ned,
-            lat_deg=fdm["position/lat-geod-deg"],
-            lon_deg=fdm["position/long-gc-deg"],
+            lat_deg=lat,
+            lon_deg=lon,
             alt_msl_m=h_ft * m,
-            pressure_pa=fdm["atmosphere/P-psf"] * PA_PER_PSF,
-            temperature_degc=fdm["atmosphere/T-R"] * KELVIN_PER_RANKINE - 273.15,
-            on_ground=bool(fdm["contact/unit/WOW"] or fdm["contact/unit[1]/WOW"]
-                           or fdm["contact/unit[2]/WOW"] or fdm["contact/unit[3]/WOW"]),
+            pressure_pa=pressure,
+            temperature_degc=temperature,
+            on_ground=bool(wow),
         )
 
     def close(self) -> None:

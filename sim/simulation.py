@@ -55,6 +55,7 @@ class Simulation:
         self.baro = Barometer(af.baro, np.random.default_rng(rng.integers(2**63)))
         self.disturbances = DisturbanceSchedule(scenario.timeline, scenario.hover_start_s)
         self.push_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._prepared_usec = -1
         self.truth: Truth = self.plant.truth()
 
     @property
@@ -82,14 +83,24 @@ class Simulation:
             fields_updated=flags,
         )
 
-    def step(self, commands: list[float] | tuple[float, ...], armed: bool) -> Truth:
-        """Advance 1 ms with the given motor commands in [0, 1]; returns the new truth."""
+    def prepare_step(self) -> None:
+        """Work for the next step that does not need the motor commands (disturbances).
+
+        The daemon calls it while the autopilot computes, to keep it off the lockstep's
+        critical path; :meth:`step` calls it itself if it was not called.
+        """
         push, gusts = self.disturbances.update(self.plant.time_usec * 1e-6)
         for g in gusts:
             self.plant.gust(g.gust_ned_mps, g.rise_s, g.hold_s)
         self.push_ned_n = push
+        self._prepared_usec = self.plant.time_usec
+
+    def step(self, commands: list[float] | tuple[float, ...], armed: bool) -> Truth:
+        """Advance 1 ms with the given motor commands in [0, 1]; returns the new truth."""
+        if self._prepared_usec != self.plant.time_usec:
+            self.prepare_step()
         self.rotors.update(self.DT_S, commands, armed)
-        self.plant.step(self.rotors.thrust_n, self.rotors.yaw_torque_nm, push)
+        self.plant.step(self.rotors.thrust_n, self.rotors.yaw_torque_nm, self.push_ned_n)
         self.truth = self.plant.truth()
         return self.truth
 

@@ -77,7 +77,8 @@ def test_every_hil_sensor_gets_exactly_one_actuator_answer_in_order(rig):
     sim, d, _, _ = rig
     for k in range(1, 201):
         a = sim.step(k * 1000)
-        assert a.time_usec == k * 1000
+        # pipelined: each answer carries the outputs computed from the previous sample
+        assert a.time_usec == (k - 1) * 1000 if k > 1 else a.time_usec == 0
     sim.conn.close()  # end of the run: the autopilot finishes its last tick and stops
     d.thread.join(5)
     assert d.ticks == 200
