@@ -199,8 +199,23 @@ class JsbsimPlant:
         self.fdm.run()
         self.time_usec += 1000
 
+    def imu_truth(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """Just what the IMU needs, cheaply: (specific force FRD [m/s^2], rates FRD [rad/s])."""
+        fdm = self.fdm
+        m = 1.0 / FT_PER_M
+        return ((fdm["accelerations/a-pilot-x-ft_sec2"] * m,
+                 fdm["accelerations/a-pilot-y-ft_sec2"] * m,
+                 fdm["accelerations/a-pilot-z-ft_sec2"] * m),
+                (fdm["velocities/p-rad_sec"], fdm["velocities/q-rad_sec"],
+                 fdm["velocities/r-rad_sec"]))
+
+    @property
+    def air_data(self) -> tuple[float, float]:
+        """(static pressure [Pa], temperature [degC]) as of the last 10 ms refresh."""
+        return self._slow[2], self._slow[3]
+
     def truth(self) -> Truth:
-        """The current ground truth (see :class:`Truth`)."""
+        """The current ground truth (see :class:`Truth`); call it once per step."""
         fdm = self.fdm
         m = 1.0 / FT_PER_M
         vel = (

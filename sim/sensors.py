@@ -112,6 +112,10 @@ class Magnetometer:
         self._next_usec = 0
         self.last: Vec3 = (0.0, 0.0, 0.0)
 
+    def due(self, time_usec: int) -> bool:
+        """True when a sample is due at ``time_usec``."""
+        return time_usec >= self._next_usec
+
     def update(self, time_usec: int, q_wxyz: tuple[float, float, float, float]) -> bool:
         """Take a new sample if one is due at ``time_usec``; returns True when it did."""
         if time_usec < self._next_usec:
@@ -145,6 +149,10 @@ class Barometer:
     def pressure_alt_m(self) -> float:
         """ISA pressure altitude of the last sample [m]."""
         return pressure_altitude_m(self.pressure_pa)
+
+    def due(self, time_usec: int) -> bool:
+        """True when a sample is due at ``time_usec``."""
+        return time_usec >= self._next_usec
 
     def update(self, time_usec: int, true_pressure_pa: float, true_temperature_degc: float
                ) -> bool:

@@ -56,7 +56,19 @@ class Simulation:
         self.disturbances = DisturbanceSchedule(scenario.timeline, scenario.hover_start_s)
         self.push_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._prepared_usec = -1
-        self.truth: Truth = self.plant.truth()
+        self._truth: Truth | None = self.plant.truth()
+        self._imu = self.plant.imu_truth()
+
+    @property
+    def truth(self) -> Truth:
+        """Ground truth of the current instant (computed once per step, on first use).
+
+        The IMU path does not need it: the daemon sends HIL_SENSOR first and reads the
+        truth while the autopilot computes.
+        """
+        if self._truth is None:
+            self._truth = self.plant.truth()
+        return self._truth
 
     @property
     def time_usec(self) -> int:
@@ -65,15 +77,19 @@ class Simulation:
 
     def sensors(self) -> SensorSample:
         """Sample every sensor at the current instant (1 kHz IMU; mag and baro when due)."""
-        t = self.truth
-        acc, gyr = self.imu.update(self.DT_S, t.specific_force_frd_mps2, t.rates_frd_rad_s)
+        now = self.plant.time_usec
+        sf, rates = self._imu
+        acc, gyr = self.imu.update(self.DT_S, sf, rates)
         flags = UPDATED_ACCEL | UPDATED_GYRO
-        if self.mag.update(t.time_usec, t.q_wxyz):
+        if self.mag.due(now) and self.mag.update(now, self.truth.q_wxyz):
             flags |= UPDATED_MAG
-        if self.baro.update(t.time_usec, t.pressure_pa, t.temperature_degc):
-            flags |= UPDATED_BARO
+        if self.baro.due(now):
+            p_pa, t_degc = self.plant.air_data if self._truth is None else (
+                self._truth.pressure_pa, self._truth.temperature_degc)
+            if self.baro.update(now, p_pa, t_degc):
+                flags |= UPDATED_BARO
         return SensorSample(
-            time_usec=t.time_usec,
+            time_usec=now,
             accel_frd_mps2=acc,
             gyro_frd_rad_s=gyr,
             mag_frd_gauss=self.mag.last,
@@ -95,14 +111,14 @@ class Simulation:
         self.push_ned_n = push
         self._prepared_usec = self.plant.time_usec
 
-    def step(self, commands: list[float] | tuple[float, ...], armed: bool) -> Truth:
-        """Advance 1 ms with the given motor commands in [0, 1]; returns the new truth."""
+    def step(self, commands: list[float] | tuple[float, ...], armed: bool) -> None:
+        """Advance 1 ms with the given motor commands in [0, 1] (truth: :attr:`truth`)."""
         if self._prepared_usec != self.plant.time_usec:
             self.prepare_step()
         self.rotors.update(self.DT_S, commands, armed)
         self.plant.step(self.rotors.thrust_n, self.rotors.yaw_torque_nm, self.push_ned_n)
-        self.truth = self.plant.truth()
-        return self.truth
+        self._imu = self.plant.imu_truth()
+        self._truth = None
 
     def close(self) -> None:
         """Release the plant's files."""
