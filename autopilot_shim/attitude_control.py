@@ -90,18 +90,22 @@ class AttitudeController:
     """Quaternion attitude P loop and body-rate PID with inertia and gyroscopic terms."""
 
     def __init__(self, params: AttitudeControlParams | None = None) -> None:
-        self.params = params if params is not None else AttitudeControlParams()
-        p = self.params
-        self._kx, self._ky = p.roll_p, p.pitch_p
-        self._kz = p.yaw_p / p.yaw_weight
-        self._yaw_w = p.yaw_weight
-        self._rmx, self._rmy, self._rmz = p.rate_max_rad_s
-        self._tau_d = 1.0 / (2.0 * math.pi * p.dterm_cutoff_hz) if p.dterm_cutoff_hz > 0 else 0.0
+        self.set_params(params if params is not None else AttitudeControlParams())
         self._rates_sp: Vec3 = (0.0, 0.0, 0.0)
         self._acc_sp: Vec3 = (0.0, 0.0, 0.0)
         self.reset_integrators()
         self._prev: Vec3 | None = None
         self._dx = self._dy = self._dz = 0.0
+
+    def set_params(self, params: AttitudeControlParams) -> None:
+        """Change gains and limits in flight (integrators and filters kept)."""
+        self.params = params
+        p = params
+        self._kx, self._ky = p.roll_p, p.pitch_p
+        self._kz = p.yaw_p / p.yaw_weight
+        self._yaw_w = p.yaw_weight
+        self._rmx, self._rmy, self._rmz = p.rate_max_rad_s
+        self._tau_d = 1.0 / (2.0 * math.pi * p.dterm_cutoff_hz) if p.dterm_cutoff_hz > 0 else 0.0
 
     def reset_integrators(self) -> None:
         """Zero the rate integrators (PX4 does this on the ground and at arming)."""

@@ -98,10 +98,13 @@ class AttitudeEstimator:
     """
 
     def __init__(self, params: MahonyParams | None = None) -> None:
-        self.params = params if params is not None else MahonyParams()
-        p = self.params
-        self._decl_rad = math.atan2(p.mag_ned_gauss[1], p.mag_ned_gauss[0])
+        self.set_params(params if params is not None else MahonyParams())
         self.reset()
+
+    def set_params(self, params: MahonyParams) -> None:
+        """Change the parameters in flight (state kept)."""
+        self.params = params
+        self._decl_rad = math.atan2(params.mag_ned_gauss[1], params.mag_ned_gauss[0])
 
     def reset(self) -> None:
         """Forget everything; the next usable sample re-initialises the attitude and bias."""

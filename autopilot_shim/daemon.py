@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from autopilot_shim.commander import Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
-from autopilot_shim.params import ParamError, load_params
+from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
+from autopilot_shim.params import PARAMS, ParamError, load_params
 
 log = logging.getLogger("autopilot")
 
@@ -106,6 +107,7 @@ class ShimDaemon:
         # The answer to the next sample (pipelined): motors off until the first tick.
         self._pending: bytes | None = self._actuators()
         self.hil_parser = Parser()
+        self.param_server = ParamServer(p)
         self.time_usec = 0
         self.ticks = 0
         self.vision_accepted = 0
@@ -184,6 +186,10 @@ class ShimDaemon:
                 self.vision_accepted += 1
             else:
                 self.vision_rejected += 1
+        elif mid in (mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+                     mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ, mavlink.MAVLINK_MSG_ID_PARAM_SET):
+            if m.target_system in (0, self.sysid) and m.target_component in (0, self.compid):
+                self.handle_param(m, link)
         elif mid in (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT):
             if m.target_system not in (0, self.sysid) or m.target_component not in (
                     0, self.compid):
@@ -194,6 +200,37 @@ class ShimDaemon:
                 link)
             if out.text and not out.ok:
                 self.statustext(out.text, severity=4)
+
+    def _param_value(self, v: ParamValue, link: UdpLink | None) -> None:
+        self.send(mavlink.MAVLink_param_value_message(
+            v.param_id.encode(), v.value, v.param_type, v.count, v.index), link)
+
+    def handle_param(self, m: mavlink.MAVLink_message, link: UdpLink) -> None:
+        """Parameter protocol; a PARAM_SET takes effect in the running loop at once."""
+        srv = self.param_server
+        mid = m.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            for v in srv.request_list():
+                self._param_value(v, link)
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            got = srv.request_read(m.param_id, int(m.param_index))
+            if got is None:
+                self.statustext(f"Parameter {m.param_id} unknown", severity=4)
+            else:
+                self._param_value(got, link)
+        else:
+            name = clean_id(m.param_id)
+            if self.core.commander.armed and name.startswith("CA_") and name in PARAMS:
+                got, why = srv.value(name), "Param refused: rotor geometry is fixed while armed"
+            else:
+                got, why = srv.set(m.param_id, float(m.param_value), int(m.param_type))
+            if got is not None:
+                if not why:
+                    self.core.apply_params()
+                # PX4 answers every PARAM_SET on every link, with the old value if refused.
+                self._param_value(got, None)
+            if why:
+                self.statustext(why, severity=4)
 
     def command(self, m: mavlink.MAVLink_message) -> Outcome:
         """Execute one COMMAND_LONG / COMMAND_INT."""

@@ -144,6 +144,23 @@ class FlightCore:
         self._v_lp: list[float] = [0.0, 0.0, 0.0]
         self.acc_kin_ned_mps2: Vec3 | None = None
 
+    def apply_params(self) -> None:
+        """Push the current parameter values into the running cores (state kept): the
+        paper's online tuning over the parameter protocol."""
+        p = self.params
+        self.att.set_params(mahony_params(p))
+        self.obs.set_params(observer_params(p))
+        self.ref.set_params(reference_params(p))
+        self.ndi.set_params(ndi_params(p))
+        self.attctl.set_params(attitude_params(p))
+        mixer = mixer_from_params(p)
+        if len(mixer.rotors) == self.n_motors:
+            self.mixer = mixer
+        self.commander.p = CommanderParams(
+            takeoff_alt_m=p["MIS_TAKEOFF_ALT"], land_speed_mps=p["MPC_LAND_SPEED"],
+            disarm_after_land_s=p["COM_DISARM_LAND"])
+        self._acc_tau_s = p["ATT_ACC_COMP_T"]
+
     def status(self) -> EstimateStatus:
         """Estimator health and state for the commander's checks."""
         return EstimateStatus(

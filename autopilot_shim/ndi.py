@@ -137,12 +137,15 @@ class NdiController:
     """Eq. 16 error controller and eq. 11-14 inversion with tilt/thrust limits."""
 
     def __init__(self, params: NdiParams | None = None) -> None:
-        self.params = params if params is not None else NdiParams()
-        p = self.params
-        self._tan_tilt = math.tan(p.tilt_max_rad)
-        self._fz_min = max(p.thrust_min_n / p.mass_kg, 1e-3)
-        self._f_max = p.thrust_max_n / p.mass_kg
+        self.set_params(params if params is not None else NdiParams())
         self.reset()
+
+    def set_params(self, params: NdiParams) -> None:
+        """Change gains and limits in flight (integrals kept)."""
+        self.params = params
+        self._tan_tilt = math.tan(params.tilt_max_rad)
+        self._fz_min = max(params.thrust_min_n / params.mass_kg, 1e-3)
+        self._f_max = params.thrust_max_n / params.mass_kg
 
     def reset(self) -> None:
         """Zero the integrators (only used when ki_xy/ki_z > 0)."""

@@ -163,16 +163,19 @@ class PositionObserver:
     """
 
     def __init__(self, params: ObserverParams | None = None) -> None:
-        self.params = params if params is not None else ObserverParams()
-        p = self.params
-        self.gains_xy: Gains = gains_from_poles(p.poles_xy_rad_s)
-        self.gains_z: Gains = gains_from_poles(p.poles_z_rad_s)
-        self._timeout_usec = int(round(p.timeout_s * 1e6))
-        self._history_usec = int(round(p.history_s * 1e6))
+        self.set_params(params if params is not None else ObserverParams())
         self._buf: deque[tuple] = deque()
         self._rejected = 0
         self._accepted = 0
         self._clear()
+
+    def set_params(self, params: ObserverParams) -> None:
+        """Change poles, timeout or buffer length in flight (state and history kept)."""
+        self.gains_xy: Gains = gains_from_poles(params.poles_xy_rad_s)
+        self.gains_z: Gains = gains_from_poles(params.poles_z_rad_s)
+        self.params = params
+        self._timeout_usec = int(round(params.timeout_s * 1e6))
+        self._history_usec = int(round(params.history_s * 1e6))
 
     def _clear(self) -> None:
         self._px = self._py = self._pz = 0.0

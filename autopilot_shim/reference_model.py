@@ -110,8 +110,13 @@ class ReferenceModel:
     """Eq. (15) per axis with acceleration/velocity limits that never overshoot."""
 
     def __init__(self, params: ReferenceModelParams | None = None) -> None:
-        self.params = params if params is not None else ReferenceModelParams()
-        p = self.params
+        self.set_params(params if params is not None else ReferenceModelParams())
+        self.reset((0.0, 0.0, 0.0))
+
+    def set_params(self, params: ReferenceModelParams) -> None:
+        """Change omega0, zeta or the limits in flight (reference state kept)."""
+        self.params = params
+        p = params
         w0, z = p.omega0_rad_s, p.zeta
         self._w0sq = w0 * w0
         self._2zw0 = 2.0 * z * w0
@@ -123,7 +128,6 @@ class ReferenceModel:
             self._r1, self._r2 = -w0 * (z - s), -w0 * (z + s)
         self._dt_cached = -1.0
         self._phi21 = self._phi22 = 0.0
-        self.reset((0.0, 0.0, 0.0))
 
     def reset(self, pos_ned_m: Vec3, vel_ned_mps: Vec3 = (0.0, 0.0, 0.0)) -> None:
         """Restart the reference at ``pos_ned_m`` [m] with ``vel_ned_mps`` [m/s], NED.

@@ -125,3 +125,40 @@ def test_garbage_and_bad_crc_are_dropped_and_counted(rig):
     assert link.parser.bad_packets >= 1
     assert link.received >= 1  # the good heartbeat still got through
     assert d.ticks == 19
+
+
+def _send(sock, gcs, msg):
+    sock.sendto(Encoder(255, 190).pack(msg), ("127.0.0.1", gcs))
+
+
+def test_param_set_takes_effect_in_the_running_loop_and_refusals_echo_the_old_value(rig):
+    sim, d, gcs_sock, gcs = rig
+    _send(gcs_sock, gcs, mavlink.MAVLink_param_set_message(
+        1, 1, b"MPC_XY_P", 7.25, mavlink.MAV_PARAM_TYPE_REAL32))
+    sim.step(1000)
+    v = _recv_type(gcs_sock, "PARAM_VALUE")
+    assert v.param_id == "MPC_XY_P" and v.param_value == pytest.approx(7.25)
+    assert d.core.ndi.params.kp_xy == pytest.approx(7.25)  # live in the NDI core
+    _send(gcs_sock, gcs, mavlink.MAVLink_param_set_message(
+        1, 1, b"MPC_XY_P", -3.0, mavlink.MAV_PARAM_TYPE_REAL32))
+    sim.step(2000)
+    v = _recv_type(gcs_sock, "PARAM_VALUE")
+    assert v.param_value == pytest.approx(7.25)
+    assert "MPC_XY_P" in _recv_type(gcs_sock, "STATUSTEXT").text
+    assert d.core.ndi.params.kp_xy == pytest.approx(7.25)
+
+
+def test_param_request_list_sends_every_parameter(rig):
+    from autopilot_shim.params import PARAMS
+
+    sim, d, gcs_sock, gcs = rig
+    _send(gcs_sock, gcs, mavlink.MAVLink_param_request_list_message(1, 1))
+    sim.step(1000)
+    p = Parser()
+    seen = set()
+    while len(seen) < len(PARAMS):
+        for m in p.feed(gcs_sock.recv(65536)):
+            if m.get_type() == "PARAM_VALUE":
+                assert m.param_count == len(PARAMS)
+                seen.add(m.param_id)
+    assert seen == set(PARAMS)
