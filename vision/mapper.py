@@ -50,7 +50,7 @@ class MapperConfig:
     max_keyframes: int = 12
     ba_neighbours: int = 4
     ba_iterations: int = 6
-    max_new_points: int = 160
+    max_new_points: int = 150
     fast_threshold: int = 12
     min_parallax_deg: float = 1.5
     max_error_px: float = 3.0
@@ -268,12 +268,13 @@ class Mapper:
         return [i for _, i in others[:k]]
 
     # ------------------------------------------------------------------ new points
-    def _depth_prior(self, kf: Keyframe, rays: np.ndarray) -> np.ndarray:
-        """Depth along each ray from a plane fitted to the points the keyframe sees."""
+    def _depth_prior(self, kf: Keyframe, rays: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Range along each ray from a plane fitted to the points the keyframe sees, and
+        whether the scene is planar (else the median range is given)."""
         m = self._map
         pts = np.array([m.points[p].position for p in kf.obs if p in m.points]).reshape(-1, 3)
         if len(pts) < 8:
-            return np.ones(len(rays))
+            return np.ones(len(rays)), False
         pc = kf.pose.apply(pts)
         depth = np.linalg.norm(pc, axis=1)
         med = float(np.median(depth))
@@ -286,8 +287,8 @@ class Mapper:
             with np.errstate(divide="ignore", invalid="ignore"):
                 lam = (normal @ centroid) / denom
             ok = np.isfinite(lam) & (lam > 0.2 * med) & (lam < 5.0 * med)
-            return np.where(ok, lam, med)
-        return np.full(len(rays), med)
+            return np.where(ok, lam, med), True
+        return np.full(len(rays), med), False
 
     def _choose_pair(self, kf: Keyframe) -> Keyframe | None:
         """The partner keyframe for triangulation: good baseline, overlapping view, optical
@@ -327,9 +328,9 @@ class Mapper:
             pair = self._choose_pair(kf)
             if pair is None:
                 return
-        budget = max(0, min(cfg.max_new_points, 300 - len(existing)))
-        if budget < 10:
-            return
+        # every keyframe creates its own points (away from the ones it already sees), so
+        # that dropping an old keyframe with its points never empties the view
+        budget = cfg.max_new_points
         self._checkpoint(epoch)
         corners = detect_fast_grid(kf.image, max_features=budget, threshold=cfg.fast_threshold,
                                    exclude_px=existing, min_distance_px=10.0)
@@ -339,7 +340,7 @@ class Mapper:
         px = corners.pixels
         rays = cam.unproject(px)
         with self._lock:
-            depth = self._depth_prior(kf, rays)
+            depth, planar = self._depth_prior(kf, rays)
         pc = rays * depth[:, None]
         t_pair_kf = pair.pose.compose(kf.pose.inverse())
         p_pair = t_pair_kf.apply(pc)
@@ -352,9 +353,12 @@ class Mapper:
         self._checkpoint(epoch)
         ang = in_plane_angle_rad(t_pair_kf.rotation)
         n = len(px)
+        # over a plane the prior is good: a short search keeps repeated texture (paving)
+        # from matching the neighbouring tile
         p1 = klt_from_patches([kf.image], np.zeros(n, np.int64), px, np.full(n, ang), scale,
                               pair.image, guess, window_px=cfg.klt_window_px,
-                              levels=cfg.klt_levels, patch_px=64, max_shift_px=40.0)
+                              levels=2 if planar else cfg.klt_levels, patch_px=64,
+                              max_shift_px=12.0 if planar else 40.0)
         ok = np.isfinite(p1).all(axis=1)
         if ok.sum() < 5:
             return
@@ -370,9 +374,13 @@ class Mapper:
         if ok.sum() < 5:
             return
         px, rays, p1 = px[ok], rays[ok], p1[ok].astype(np.float64)
+        prior = depth[usable][ok]
         rays2 = cam.unproject(p1)
         pts_kf, lam = triangulate_bearings(rays, rays2, t_pair_kf)
         good = np.isfinite(lam).all(axis=1) & (lam > 0).all(axis=1)
+        if planar:
+            with np.errstate(invalid="ignore"):
+                good &= np.abs(lam[:, 0] - prior) < 0.1 * prior
         thr = cfg.max_error_px / self.focal_px
         q1 = pts_kf / np.maximum(np.linalg.norm(pts_kf, axis=1, keepdims=True), 1e-12)
         p2 = t_pair_kf.apply(pts_kf)
