@@ -32,6 +32,7 @@ from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
 from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
 from autopilot_shim.params import PARAMS, ParamError, load_params
+from autopilot_shim.telemetry import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamSet, Telemetry
 
 log = logging.getLogger("autopilot")
 
@@ -59,6 +60,7 @@ class UdpLink:
     remotes: list[tuple[str, int]]
     parser: Parser = field(default_factory=Parser)
     received: int = 0
+    streams: StreamSet = field(default_factory=lambda: StreamSet(GCS_RATES_HZ))
 
     def add_peer(self, addr: tuple[str, int]) -> None:
         if addr not in self.remotes:
@@ -95,6 +97,8 @@ class ShimDaemon:
         self.pipeline = pipeline
         self.links = [self._udp("onboard", onboard_bind, onboard_remote),
                       self._udp("gcs", gcs_bind, gcs_remote)]
+        self.links[0].streams = StreamSet(ONBOARD_RATES_HZ)
+        self.telemetry = Telemetry(core, boot_wall_usec=int(time.time() * 1e6))
         # One epoll for both UDP links: one cheap syscall per tick when nothing is queued.
         self._epoll = select.epoll()
         self._link_by_fd: dict[int, UdpLink] = {}
@@ -108,13 +112,11 @@ class ShimDaemon:
         self._pending: bytes | None = self._actuators()
         self.hil_parser = Parser()
         self.param_server = ParamServer(p)
+        self._deferred: list[tuple[mavlink.MAVLink_message, UdpLink]] = []
         self.time_usec = 0
         self.ticks = 0
         self.vision_accepted = 0
         self.vision_rejected = 0
-        self._next = {"hb": 0, "att": 0, "pos": 0, "tgt": 0, "ext": 0}
-        self._period = {"hb": 1_000_000, "att": 20_000, "pos": 20_000, "tgt": 20_000,
-                        "ext": 200_000}
 
     @staticmethod
     def _udp(name: str, bind: tuple[str, int], remote: tuple[str, int]) -> UdpLink:
@@ -194,12 +196,18 @@ class ShimDaemon:
             if m.target_system not in (0, self.sysid) or m.target_component not in (
                     0, self.compid):
                 return
-            out = self.command(m)
+            out = self.command(m, link)
             self.send(mavlink.MAVLink_command_ack_message(
                 m.command, int(out.result), 0, 0, m.get_srcSystem(), m.get_srcComponent()),
                 link)
             if out.text and not out.ok:
                 self.statustext(out.text, severity=4)
+            while self._deferred:
+                msg, ln = self._deferred.pop(0)
+                self.send(msg, ln)
+        elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
+            if m.tc1 == 0:  # a request: answer with our clock (sim time, ns)
+                self.send(mavlink.MAVLink_timesync_message(self.time_usec * 1000, m.ts1), link)
 
     def _param_value(self, v: ParamValue, link: UdpLink | None) -> None:
         self.send(mavlink.MAVLink_param_value_message(
@@ -232,7 +240,7 @@ class ShimDaemon:
             if why:
                 self.statustext(why, severity=4)
 
-    def command(self, m: mavlink.MAVLink_message) -> Outcome:
+    def command(self, m: mavlink.MAVLink_message, link: UdpLink) -> Outcome:
         """Execute one COMMAND_LONG / COMMAND_INT."""
         core = self.core
         cmd = core.commander
@@ -249,20 +257,27 @@ class ShimDaemon:
         if c == mavlink.MAV_CMD_NAV_LAND:
             return cmd.land()
         if c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            return self.request_message(int(m.param1))
+            return self.request_message(int(m.param1), link)
+        if c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, link)
+        if c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            mid = int(m.param1)
+            if not (mid in (mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+                    or self.telemetry.can_build(mid)):
+                return Outcome(Result.UNSUPPORTED, f"Message {mid} cannot be streamed")
+            if not math.isfinite(m.param2):
+                return Outcome(Result.DENIED, "Interval is not a number")
+            link.streams.set_interval(mid, m.param2)
+            return Outcome(Result.ACCEPTED)
         return Outcome(Result.UNSUPPORTED, f"Command {c} not supported")
 
-    def request_message(self, msgid: int) -> Outcome:
-        """MAV_CMD_REQUEST_MESSAGE for the messages this shell can produce."""
-        producers = {
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.extended_sys_state,
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.local_position,
-        }
-        f = producers.get(msgid)
-        if f is None:
+    def request_message(self, msgid: int, link: UdpLink) -> Outcome:
+        """MAV_CMD_REQUEST_MESSAGE: send ``msgid`` once on the asking link."""
+        msg = self.build(msgid)
+        if msg is None:
             return Outcome(Result.UNSUPPORTED, f"Message {msgid} cannot be requested")
-        f()
+        self._deferred.append((msg, link))  # after the COMMAND_ACK, as PX4 does
         return Outcome(Result.ACCEPTED)
 
     # -- outgoing ---------------------------------------------------------------------
@@ -271,6 +286,10 @@ class ShimDaemon:
         self.send(mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0))
 
     def heartbeat(self) -> None:
+        """Send a HEARTBEAT on every link."""
+        self.send(self.heartbeat_msg())
+
+    def heartbeat_msg(self) -> mavlink.MAVLink_message:
         """PX4-style HEARTBEAT."""
         cmd = self.core.commander
         base = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -278,11 +297,11 @@ class ShimDaemon:
         if cmd.armed:
             base |= MAV_MODE_FLAG_SAFETY_ARMED
         state = (mavlink.MAV_STATE_ACTIVE if cmd.armed else mavlink.MAV_STATE_STANDBY)
-        self.send(mavlink.MAVLink_heartbeat_message(
+        return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, cmd.custom_mode,
-            state, 3))
+            state, 3)
 
-    def extended_sys_state(self) -> None:
+    def extended_sys_state_msg(self) -> mavlink.MAVLink_message:
         """EXTENDED_SYS_STATE with the landed state."""
         cmd = self.core.commander
         if cmd.landed:
@@ -293,47 +312,25 @@ class ShimDaemon:
             ls = mavlink.MAV_LANDED_STATE_LANDING
         else:
             ls = mavlink.MAV_LANDED_STATE_IN_AIR
-        self.send(mavlink.MAVLink_extended_sys_state_message(
-            mavlink.MAV_VTOL_STATE_MC, ls))
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, ls)
 
-    def local_position(self) -> None:
-        """LOCAL_POSITION_NED from the observer."""
-        o = self.core.obs
-        p, v = o.pos_ned_m, o.vel_ned_mps
-        self.send(mavlink.MAVLink_local_position_ned_message(
-            self.time_usec // 1000, p[0], p[1], p[2], v[0], v[1], v[2]))
+    def build(self, msgid: int) -> mavlink.MAVLink_message | None:
+        """Any message this autopilot streams or can be asked for."""
+        if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat_msg()
+        if msgid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return self.extended_sys_state_msg()
+        return self.telemetry.build(msgid)
 
     def _telemetry(self) -> None:
         t = self.time_usec
-        nx = self._next
-        if t < min(nx.values()):
-            return
-        per = self._period
-        core = self.core
-        if t >= nx["hb"]:
-            nx["hb"] = t + per["hb"]
-            self.heartbeat()
-        if t >= nx["att"]:
-            nx["att"] = t + per["att"]
-            w = core.att.rates_frd_rad_s
-            self.send(mavlink.MAVLink_attitude_quaternion_message(
-                t // 1000, *core.att.q_wxyz, w[0], w[1], w[2], [0.0] * 4))
-        if t >= nx["pos"]:
-            nx["pos"] = t + per["pos"]
-            self.local_position()
-        if t >= nx["tgt"]:
-            nx["tgt"] = t + per["tgt"]
-            r = core.last_ref
-            pc = core.commander.pos_cmd_ned_m
-            a = r.acc_ned_mps2 if r else (math.nan,) * 3
-            v = r.vel_ned_mps if r else (math.nan,) * 3
-            self.send(mavlink.MAVLink_position_target_local_ned_message(
-                t // 1000, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1100_0000_0000,
-                pc[0], pc[1], pc[2], v[0], v[1], v[2], a[0], a[1], a[2],
-                core.commander.yaw_sp_rad, 0.0))
-        if t >= nx["ext"]:
-            nx["ext"] = t + per["ext"]
-            self.extended_sys_state()
+        if self.ticks % 10 == 0:
+            self.telemetry.battery.update(0.01, self.core.motors, self.core.commander.armed)
+        for ln in self.links:
+            for mid in ln.streams.due(t):
+                msg = self.build(mid)
+                if msg is not None:
+                    self.send(msg, ln)
 
     def _actuators(self) -> bytes:
         """HIL_ACTUATOR_CONTROLS with the current motor outputs, stamped with the time of
@@ -374,6 +371,8 @@ class ShimDaemon:
             mag_new=bool(m.fields_updated & HIL_MAG_BITS),
             pressure_alt_m=m.pressure_alt,
             baro_new=bool(m.fields_updated & HIL_BARO_BIT),
+            abs_pressure_hpa=m.abs_pressure,
+            temperature_degc=m.temperature,
         )
         self.core.tick(s)
         if self.pipeline:

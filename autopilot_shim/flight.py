@@ -42,6 +42,8 @@ class SensorInput:
     mag_new: bool
     pressure_alt_m: float
     baro_new: bool
+    abs_pressure_hpa: float = float("nan")
+    temperature_degc: float = float("nan")
 
 
 def _deg(p: ParamStore, name: str) -> float:
@@ -136,6 +138,7 @@ class FlightCore:
         self.last_q_sp: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
         self.accel_ned_mps2: Vec3 = (0.0, 0.0, 0.0)
         self.pressure_alt_m = math.nan
+        self.last_sensor: SensorInput | None = None
         self._was_active = False
         # Kinematic acceleration for the attitude estimator's tilt reference: the derivative
         # of the observer's vision-anchored velocity, low-passed (ATT_ACC_COMP_T). At the
@@ -182,6 +185,7 @@ class FlightCore:
         if not (0.0 < dt < 0.1):
             dt = 0.001
         self.time_usec = s.time_usec
+        self.last_sensor = s
         if s.baro_new:
             self.pressure_alt_m = s.pressure_alt_m
         att = self.att

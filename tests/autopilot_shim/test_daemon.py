@@ -162,3 +162,29 @@ def test_param_request_list_sends_every_parameter(rig):
                 assert m.param_count == len(PARAMS)
                 seen.add(m.param_id)
     assert seen == set(PARAMS)
+
+
+def test_request_message_and_set_message_interval_and_timesync(rig):
+    sim, d, gcs_sock, gcs = rig
+    _send(gcs_sock, gcs, mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+        0, 0, 0, 0, 0, 0))
+    sim.step(1000)
+    ack = _recv_type(gcs_sock, "COMMAND_ACK")
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    v = _recv_type(gcs_sock, "AUTOPILOT_VERSION")
+    assert v.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    _send(gcs_sock, gcs, mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 99999, 1000, 0, 0, 0, 0, 0))
+    sim.step(2000)
+    assert _recv_type(gcs_sock, "COMMAND_ACK").result == mavlink.MAV_RESULT_UNSUPPORTED
+    _send(gcs_sock, gcs, mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU,
+        5000, 0, 0, 0, 0, 0))
+    sim.step(3000)
+    assert _recv_type(gcs_sock, "COMMAND_ACK").result == mavlink.MAV_RESULT_ACCEPTED
+    assert d.links[1].streams.interval_us[mavlink.MAVLINK_MSG_ID_HIGHRES_IMU] == 5000
+    _send(gcs_sock, gcs, mavlink.MAVLink_timesync_message(0, 12345))
+    sim.step(4000)
+    ts = _recv_type(gcs_sock, "TIMESYNC")
+    assert ts.ts1 == 12345 and ts.tc1 == 4000 * 1000  # the autopilot's clock: sim time
