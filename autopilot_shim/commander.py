@@ -81,6 +81,21 @@ class CommanderParams:
     land_speed_mps: float = 0.5
     disarm_after_land_s: float = 2.0
     takeoff_done_m: float = 0.1  # within this of the take-off height: take-off complete
+    offboard_loss_s: float = 1.0  # COM_OF_LOSS_T
+    offboard_land_s: float = 10.0  # after an offboard loss, hold this long, then land
+    rtl_alt_m: float = 3.0  # RTL_RETURN_ALT above home
+    acceptance_m: float = 0.2  # within this of a target: reached
+
+
+@dataclass(frozen=True)
+class OffboardSetpoint:
+    """SET_POSITION_TARGET_LOCAL_NED, resolved to local NED (NaN: not set)."""
+
+    time_usec: int
+    pos_ned_m: Vec3
+    vel_ned_mps: Vec3
+    yaw_rad: float
+    yaw_rate_rad_s: float
 
 
 class Commander:
@@ -99,6 +114,98 @@ class Commander:
         self._landed_for_s = 0.0
         self._touchdown_s = 0.0
         self._ground_z_m = 0.0
+        self.time_usec = 0  # set by the flight core every tick
+        self.offboard_sp: OffboardSetpoint | None = None
+        self._sp_times: list[int] = []
+        self._failsafe_hold_s = -1.0  # >= 0 while holding after an offboard loss
+        self._rtl_stage = ""
+        self.home_ned_m: Vec3 = (0.0, 0.0, 0.0)
+
+    # -- offboard ---------------------------------------------------------------------
+    def offboard_input(self, sp: OffboardSetpoint) -> None:
+        """A setpoint from the offboard stream (applied only in OFFBOARD mode)."""
+        self.offboard_sp = sp
+        self._sp_times.append(sp.time_usec)
+        if len(self._sp_times) > 10:
+            del self._sp_times[0]
+
+    def offboard_streaming(self) -> bool:
+        """PX4's rule: OFFBOARD needs a live stream (>= 2 Hz, the last one recent)."""
+        t = self.time_usec
+        loss_us = self.p.offboard_loss_s * 1e6
+        recent = [s for s in self._sp_times if t - s <= 1_000_000]
+        return bool(self._sp_times) and t - self._sp_times[-1] <= loss_us and len(recent) >= 2
+
+    def set_mode(self, main: int, sub: int, est: EstimateStatus) -> Outcome:
+        """MAV_CMD_DO_SET_MODE with PX4 main and sub modes."""
+        try:
+            mm = MainMode(main)
+        except ValueError:
+            return Outcome(Result.DENIED, f"Mode {main} unknown")
+        if mm == MainMode.OFFBOARD:
+            if not self.offboard_streaming():
+                return Outcome(Result.DENIED, "Offboard denied: no setpoint stream")
+            if not est.position_ok:
+                return Outcome(Result.DENIED, "Offboard denied: no valid position estimate")
+            self.main_mode, self.sub_mode = MainMode.OFFBOARD, 0
+            self._failsafe_hold_s = -1.0
+            self.events.append("Offboard")
+            return Outcome(Result.ACCEPTED)
+        if mm == MainMode.POSCTL:
+            self.main_mode, self.sub_mode = MainMode.POSCTL, 0
+            if not self.landed:
+                self.pos_cmd_ned_m = est.pos_ned_m
+            return Outcome(Result.ACCEPTED)
+        if mm != MainMode.AUTO:
+            return Outcome(Result.UNSUPPORTED, f"Mode {mm.name} needs manual control")
+        if sub == AutoSubMode.LOITER:
+            if self.landed:
+                self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
+                return Outcome(Result.ACCEPTED)
+            return self.hold(est.pos_ned_m)
+        if sub == AutoSubMode.LAND:
+            return self.land()
+        if sub == AutoSubMode.TAKEOFF:
+            return self.takeoff(est)
+        if sub == AutoSubMode.RTL:
+            return self.rtl(est)
+        if sub == AutoSubMode.MISSION:
+            return Outcome(Result.DENIED, "Mission denied: no mission")
+        return Outcome(Result.UNSUPPORTED, f"AUTO sub mode {sub} not supported")
+
+    def rtl(self, est: EstimateStatus) -> Outcome:
+        """Return to launch: climb to the return height, fly home, land."""
+        if not self.armed or self.landed:
+            return Outcome(Result.DENIED, "RTL denied: not flying")
+        self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.RTL
+        self._rtl_stage = "climb"
+        x, y, z = est.pos_ned_m
+        self.pos_cmd_ned_m = (x, y, min(z, self.home_ned_m[2] - self.p.rtl_alt_m))
+        self.events.append("RTL")
+        return Outcome(Result.ACCEPTED)
+
+    def _apply_offboard(self, dt_s: float, est: EstimateStatus) -> None:
+        sp = self.offboard_sp
+        if sp is None or self.time_usec - sp.time_usec > self.p.offboard_loss_s * 1e6:
+            self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
+            self.pos_cmd_ned_m = tuple(  # type: ignore[assignment]
+                est.pos_ned_m[i] if math.isnan(self.pos_cmd_ned_m[i]) else self.pos_cmd_ned_m[i]
+                for i in range(3))
+            self._failsafe_hold_s = 0.0
+            self.events.append("Offboard lost: holding position")
+            return
+        c = list(self.pos_cmd_ned_m)
+        for i in range(3):
+            if not math.isnan(sp.pos_ned_m[i]):
+                c[i] = sp.pos_ned_m[i]
+            elif not math.isnan(sp.vel_ned_mps[i]):
+                c[i] = (est.pos_ned_m[i] if math.isnan(c[i]) else c[i]) + sp.vel_ned_mps[i] * dt_s
+        self.pos_cmd_ned_m = (c[0], c[1], c[2])
+        if not math.isnan(sp.yaw_rad):
+            self.yaw_sp_rad = sp.yaw_rad
+        elif not math.isnan(sp.yaw_rate_rad_s):
+            self.yaw_sp_rad = math.remainder(self.yaw_sp_rad + sp.yaw_rate_rad_s * dt_s,
+                                             2 * math.pi)
 
     # -- commands ---------------------------------------------------------------------
     def arm(self, est: EstimateStatus) -> Outcome:
@@ -112,6 +219,7 @@ class Commander:
         self.armed = True
         self.landed = True
         self._ground_z_m = est.pos_ned_m[2]
+        self.home_ned_m = est.pos_ned_m
         self._landed_for_s = 0.0
         self.controller_active = False
         self.pos_cmd_ned_m = est.pos_ned_m
@@ -150,6 +258,7 @@ class Commander:
         if not self.armed or self.landed:
             return Outcome(Result.DENIED, "Land denied: not flying")
         self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LAND
+        self._failsafe_hold_s = -1.0
         self._touchdown_s = 0.0
         self.events.append("Landing")
         return Outcome(Result.ACCEPTED)
@@ -162,6 +271,7 @@ class Commander:
         self.pos_cmd_ned_m = tuple(  # type: ignore[assignment]
             c[i] if math.isnan(pos_ned_m[i]) else pos_ned_m[i] for i in range(3))
         self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
+        self._failsafe_hold_s = -1.0
         return Outcome(Result.ACCEPTED)
 
     # -- time ------------------------------------------------------------------------
@@ -169,6 +279,16 @@ class Commander:
         """Advance take-off completion, the landing descent, land detection, auto-disarm."""
         if not self.armed:
             return
+        if self.main_mode == MainMode.OFFBOARD and not self.landed:
+            self._apply_offboard(dt_s, est)
+        if self._failsafe_hold_s >= 0.0 and self.sub_mode == AutoSubMode.LOITER:
+            self._failsafe_hold_s += dt_s
+            if self._failsafe_hold_s >= self.p.offboard_land_s:
+                self._failsafe_hold_s = -1.0
+                self.events.append("Offboard lost: landing")
+                self.land()
+        if self.sub_mode == AutoSubMode.RTL and self.main_mode == MainMode.AUTO:
+            self._update_rtl(est)
         if self.sub_mode == AutoSubMode.TAKEOFF and self.main_mode == MainMode.AUTO:
             if abs(est.pos_ned_m[2] - self.pos_cmd_ned_m[2]) < self.p.takeoff_done_m:
                 self.sub_mode = AutoSubMode.LOITER
@@ -193,6 +313,17 @@ class Commander:
             self._landed_for_s += dt_s
             if self._landed_for_s >= self.p.disarm_after_land_s:
                 self._disarm("Disarmed after landing")
+
+    def _update_rtl(self, est: EstimateStatus) -> None:
+        acc = self.p.acceptance_m
+        c = self.pos_cmd_ned_m
+        p = est.pos_ned_m
+        if self._rtl_stage == "climb" and abs(p[2] - c[2]) < acc:
+            self._rtl_stage = "return"
+            self.pos_cmd_ned_m = (self.home_ned_m[0], self.home_ned_m[1], c[2])
+        elif self._rtl_stage == "return" and math.hypot(p[0] - c[0], p[1] - c[1]) < acc:
+            self._rtl_stage = "land"
+            self.land()
 
     def _disarm(self, why: str) -> None:
         self.armed = False

@@ -27,11 +27,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from autopilot_shim.commander import Outcome, Result
+from autopilot_shim.commander import OffboardSetpoint, Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
 from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
 from autopilot_shim.params import PARAMS, ParamError, load_params
+from autopilot_shim.quat import quat_yaw
 from autopilot_shim.telemetry import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamSet, Telemetry
 
 log = logging.getLogger("autopilot")
@@ -117,6 +118,7 @@ class ShimDaemon:
         self.ticks = 0
         self.vision_accepted = 0
         self.vision_rejected = 0
+        self.setpoints_rejected = 0
 
     @staticmethod
     def _udp(name: str, bind: tuple[str, int], remote: tuple[str, int]) -> UdpLink:
@@ -205,6 +207,13 @@ class ShimDaemon:
             while self._deferred:
                 msg, ln = self._deferred.pop(0)
                 self.send(msg, ln)
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+            if m.target_system in (0, self.sysid):
+                sp = offboard_setpoint(m, self.time_usec, self.core)
+                if sp is None:
+                    self.setpoints_rejected += 1
+                else:
+                    self.core.commander.offboard_input(sp)
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
             if m.tc1 == 0:  # a request: answer with our clock (sim time, ns)
                 self.send(mavlink.MAVLink_timesync_message(self.time_usec * 1000, m.ts1), link)
@@ -256,6 +265,12 @@ class ShimDaemon:
             return cmd.takeoff(core.status(), rel)
         if c == mavlink.MAV_CMD_NAV_LAND:
             return cmd.land()
+        if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return cmd.rtl(core.status())
+        if c == mavlink.MAV_CMD_DO_SET_MODE:
+            if not int(m.param1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return Outcome(Result.UNSUPPORTED, "Only PX4 custom modes are supported")
+            return cmd.set_mode(int(m.param2), int(m.param3), core.status())
         if c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             return self.request_message(int(m.param1), link)
         if c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -435,6 +450,45 @@ class ShimDaemon:
             self.hil.close()
         if self.tlog is not None:
             self.tlog.close()
+
+
+SETPOINT_LIMIT_M = 10_000.0
+
+
+def offboard_setpoint(m: mavlink.MAVLink_message, now_usec: int, core: FlightCore
+                      ) -> OffboardSetpoint | None:
+    """SET_POSITION_TARGET_LOCAL_NED resolved to local NED, or None if it is unusable
+    (NaN where a value is demanded, out of range, unsupported frame)."""
+    mask = int(m.type_mask)
+    use_pos = [not mask & (1 << i) for i in range(3)]
+    use_vel = [not mask & (1 << (3 + i)) for i in range(3)]
+    pos = [m.x, m.y, m.z]
+    vel = [m.vx, m.vy, m.vz]
+    for use, vals, lim in ((use_pos, pos, SETPOINT_LIMIT_M), (use_vel, vel, 50.0)):
+        for i in range(3):
+            if use[i] and not (math.isfinite(vals[i]) and abs(vals[i]) <= lim):
+                return None
+            if not use[i]:
+                vals[i] = math.nan
+    frame = int(m.coordinate_frame)
+    yaw_sp = core.commander.yaw_sp_rad
+    yaw = yaw_sp if math.isfinite(yaw_sp) else quat_yaw(core.att.q_wxyz)
+    c, s = math.cos(yaw), math.sin(yaw)
+    if frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
+        vel = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]]
+    if frame in (mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
+        here = core.obs.pos_ned_m
+        if frame == mavlink.MAV_FRAME_BODY_OFFSET_NED:
+            pos = [c * pos[0] - s * pos[1], s * pos[0] + c * pos[1], pos[2]]
+        pos = [here[i] + pos[i] for i in range(3)]
+    elif frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED):
+        return None
+    use_yaw = not mask & (1 << 10)
+    use_rate = not mask & (1 << 11)
+    yaw_t = float(m.yaw) if use_yaw and math.isfinite(m.yaw) else math.nan
+    rate = float(m.yaw_rate) if use_rate and math.isfinite(m.yaw_rate) else math.nan
+    return OffboardSetpoint(now_usec, (pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]),
+                            yaw_t, rate)
 
 
 def mid_is_long(m: mavlink.MAVLink_message) -> bool:

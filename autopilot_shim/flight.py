@@ -108,6 +108,15 @@ def attitude_params(p: ParamStore) -> AttitudeControlParams:
     )
 
 
+def commander_params(p: ParamStore) -> CommanderParams:
+    """Commander parameters from MIS_*, MPC_LAND_SPEED, COM_*, RTL_*, NAV_ACC_RAD."""
+    return CommanderParams(
+        takeoff_alt_m=p["MIS_TAKEOFF_ALT"], land_speed_mps=p["MPC_LAND_SPEED"],
+        disarm_after_land_s=p["COM_DISARM_LAND"], offboard_loss_s=p["COM_OF_LOSS_T"],
+        offboard_land_s=p["COM_OF_LAND_T"], rtl_alt_m=p["RTL_RETURN_ALT"],
+        acceptance_m=p["NAV_ACC_RAD"])
+
+
 def mixer_from_params(p: ParamStore) -> Mixer:
     """Mixer from PX4's CA_ROTORn_* geometry."""
     rotors = [Rotor(px_m=p[f"CA_ROTOR{i}_PX"], py_m=p[f"CA_ROTOR{i}_PY"],
@@ -127,9 +136,7 @@ class FlightCore:
         self.ndi = NdiController(ndi_params(params))
         self.attctl = AttitudeController(attitude_params(params))
         self.mixer = mixer_from_params(params)
-        self.commander = Commander(CommanderParams(
-            takeoff_alt_m=params["MIS_TAKEOFF_ALT"], land_speed_mps=params["MPC_LAND_SPEED"],
-            disarm_after_land_s=params["COM_DISARM_LAND"]))
+        self.commander = Commander(commander_params(params))
         self.n_motors = len(self.mixer.rotors)
         self.motors: tuple[float, ...] = (0.0,) * self.n_motors
         self.time_usec = 0
@@ -159,9 +166,7 @@ class FlightCore:
         mixer = mixer_from_params(p)
         if len(mixer.rotors) == self.n_motors:
             self.mixer = mixer
-        self.commander.p = CommanderParams(
-            takeoff_alt_m=p["MIS_TAKEOFF_ALT"], land_speed_mps=p["MPC_LAND_SPEED"],
-            disarm_after_land_s=p["COM_DISARM_LAND"])
+        self.commander.p = commander_params(p)
         self._acc_tau_s = p["ATT_ACC_COMP_T"]
 
     def status(self) -> EstimateStatus:
@@ -185,6 +190,7 @@ class FlightCore:
         if not (0.0 < dt < 0.1):
             dt = 0.001
         self.time_usec = s.time_usec
+        self.commander.time_usec = s.time_usec
         self.last_sensor = s
         if s.baro_new:
             self.pressure_alt_m = s.pressure_alt_m

@@ -90,6 +90,12 @@ _TABLE: list[Param] = [
     _p("MPC_LAND_SPEED", 0.5, 0.1, 3.0, "m/s", "Descent speed when landing"),
     _p("MIS_TAKEOFF_ALT", 1.4, 0.3, 100.0, "m", "Take-off height above home"),
     _p("COM_DISARM_LAND", 2.0, 0.0, 30.0, "s", "Disarm this long after landing (0: never)"),
+    _p("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "s", "Offboard setpoints older than this: fail safe "
+       "to hold"),
+    _p("COM_OF_LAND_T", 10.0, 0.0, 600.0, "s", "After an offboard loss, hold this long, then "
+       "land"),
+    _p("RTL_RETURN_ALT", 3.0, 0.5, 100.0, "m", "Return-to-launch height above home"),
+    _p("NAV_ACC_RAD", 0.2, 0.05, 10.0, "m", "Acceptance radius of targets"),
     # Attitude and rate loop
     _p("MC_ROLL_P", 6.5, 0.0, 30.0, "1/s", "Roll attitude gain"),
     _p("MC_PITCH_P", 6.5, 0.0, 30.0, "1/s", "Pitch attitude gain"),

@@ -79,3 +79,87 @@ def test_forced_disarm_in_flight_is_allowed():
     c.takeoff(est())
     assert c.disarm(force=True).ok
     assert not c.armed
+
+
+from autopilot_shim.commander import OffboardSetpoint  # noqa: E402
+
+NAN = float("nan")
+
+
+def flying():
+    c = Commander(CommanderParams(offboard_loss_s=1.0, offboard_land_s=5.0, rtl_alt_m=3.0))
+    c.arm(est())
+    c.takeoff(est())
+    c.update(0.001, est(p=(0, 0, -1.5)), (0, 0, -1.5))
+    return c
+
+
+def stream(c, t0_us, n, pos=(2.0, 0.0, -1.5), every_us=50_000):
+    for k in range(n):
+        c.time_usec = t0_us + k * every_us
+        c.offboard_input(OffboardSetpoint(c.time_usec, pos, (NAN, NAN, NAN), NAN, NAN))
+
+
+def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one():
+    c = flying()
+    c.time_usec = 5_000_000
+    out = c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5)))
+    assert out.result == Result.DENIED and "setpoint" in out.text
+    stream(c, 5_000_000, 5)
+    assert c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5))).ok
+    c.update(0.001, est(p=(0, 0, -1.5)), (0, 0, -1.5))
+    assert c.pos_cmd_ned_m == pytest.approx((2.0, 0.0, -1.5))
+
+
+def test_offboard_loss_fails_safe_to_hold_then_lands():
+    c = flying()
+    stream(c, 5_000_000, 5)
+    c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5)))
+    here = (1.0, 0.2, -1.5)
+    c.time_usec += 1_500_000  # the stream stopped 1.5 s ago
+    c.update(0.001, est(p=here), here)
+    assert (c.main_mode, c.sub_mode) == (MainMode.AUTO, AutoSubMode.LOITER)
+    assert "Offboard lost: holding position" in c.events
+    for _ in range(5100):
+        c.time_usec += 1000
+        c.update(0.001, est(p=here), here)
+    assert c.sub_mode == AutoSubMode.LAND
+
+
+def test_velocity_setpoints_move_the_command_at_that_speed():
+    c = flying()
+    c.time_usec = 5_000_000
+    for k in range(3):
+        c.time_usec += 50_000
+        c.offboard_input(OffboardSetpoint(c.time_usec, (NAN, NAN, NAN), (1.0, 0.0, NAN), NAN,
+                                          0.5))
+    c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5)))
+    for _ in range(500):
+        c.update(0.001, est(p=(0, 0, -1.5)), (0, 0, -1.5))
+    assert c.pos_cmd_ned_m[0] == pytest.approx(0.5, abs=1e-6)
+    assert c.yaw_sp_rad == pytest.approx(0.3 + 0.25, abs=1e-6)
+
+
+def test_rtl_climbs_returns_home_and_lands():
+    c = flying()
+    far = (4.0, -3.0, -1.5)
+    c.hold(far)
+    assert c.rtl(est(p=far)).ok
+    assert c.pos_cmd_ned_m == pytest.approx((4.0, -3.0, -3.1))  # 3 m above home
+    up = (4.0, -3.0, -3.1)
+    c.update(0.001, est(p=up), up)
+    assert c.pos_cmd_ned_m == pytest.approx((0.0, 0.0, -3.1))
+    home = (0.0, 0.0, -3.1)
+    c.update(0.001, est(p=home), home)
+    assert c.sub_mode == AutoSubMode.LAND
+
+
+@pytest.mark.parametrize("main, sub, result", [
+    (MainMode.AUTO, AutoSubMode.MISSION, Result.DENIED),
+    (MainMode.MANUAL, 0, Result.UNSUPPORTED),
+    (99, 0, Result.DENIED),
+    (MainMode.AUTO, AutoSubMode.LOITER, Result.ACCEPTED),
+    (MainMode.POSCTL, 0, Result.ACCEPTED),
+])
+def test_set_mode_results(main, sub, result):
+    assert flying().set_mode(main, sub, est(p=(0, 0, -1.5))).result == result

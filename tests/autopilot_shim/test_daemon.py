@@ -189,3 +189,27 @@ def test_request_message_and_set_message_interval_and_timesync(rig):
     ts = _recv_type(gcs_sock, "TIMESYNC")
     # the autopilot's clock is sim time: the last sample it had seen when it answered
     assert ts.ts1 == 12345 and ts.tc1 in (3000 * 1000, 4000 * 1000)
+
+
+def test_offboard_without_setpoints_is_denied_and_bad_setpoints_are_counted(rig):
+    sim, d, gcs_sock, gcs = rig
+    _send(gcs_sock, gcs, mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
+    sim.step(1000)
+    assert _recv_type(gcs_sock, "COMMAND_ACK").result == mavlink.MAV_RESULT_DENIED
+    assert "Offboard denied" in _recv_type(gcs_sock, "STATUSTEXT").text
+    nan = float("nan")
+    _send(gcs_sock, gcs, mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000, nan, 0.0, -1.0,
+        0, 0, 0, 0, 0, 0, 0, 0))
+    _send(gcs_sock, gcs, mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000, 1e9, 0.0, -1.0,
+        0, 0, 0, 0, 0, 0, 0, 0))
+    _send(gcs_sock, gcs, mavlink.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000, 2.0, 0.0, -1.0,
+        0, 0, 0, 0, 0, 0, 0, 0))
+    sim.step(2000)
+    sim.step(3000)
+    assert d.setpoints_rejected == 2
+    sp = d.core.commander.offboard_sp
+    assert sp is not None and sp.pos_ned_m == (2.0, 0.0, -1.0)
