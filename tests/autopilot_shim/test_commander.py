@@ -129,7 +129,7 @@ def test_offboard_loss_fails_safe_to_hold_then_lands():
 def test_velocity_setpoints_move_the_command_at_that_speed():
     c = flying()
     c.time_usec = 5_000_000
-    for k in range(3):
+    for _ in range(3):
         c.time_usec += 50_000
         c.offboard_input(OffboardSetpoint(c.time_usec, (NAN, NAN, NAN), (1.0, 0.0, NAN), NAN,
                                           0.5))
