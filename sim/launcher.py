@@ -312,6 +312,71 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def up(args: argparse.Namespace) -> int:
+    """``sitl up``: a long-running SITL (sim, autopilot, mocap) for MAVSDK, MAVProxy, QGC and
+    ``gcs``, on the standard ports, until Ctrl-C or a child fails."""
+    try:
+        sc = (load_scenario(args.scenario) if args.scenario
+              else Scenario(name="interactive", takeoff_alt_m=1.4, hover_s=1.0))
+        sc = sc.with_overrides(seed=args.seed, airframe=args.airframe)
+        af = load_airframe(sc.airframe)
+    except ConfigError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ports = Ports.isolated() if args.isolated else Ports()
+    params = autopilot_params(af)
+    params.update({"NAV_HOME_LAT": sc.home.lat_deg, "NAV_HOME_LON": sc.home.lon_deg,
+                   "NAV_HOME_ALT": sc.home.alt_m})
+    (out / "params.json").write_text(json.dumps(params, indent=1))
+    py = sys.executable
+    children: list[Child] = []
+    try:
+        sim_argv = [py, "-m", "sim", "--seed", str(sc.seed), "--airframe", sc.airframe,
+                    "--speed", str(args.speed), "--hil-port", str(ports.hil),
+                    "--sync-port", str(ports.sync), "--sync-clients", "1",
+                    "--truth-out", str(out / "truth.npz")]
+        if args.scenario:
+            sim_argv += ["--scenario", args.scenario, "--max-time", "1e9"]
+        sim = Child("sim", sim_argv, out / "sim.log")
+        children.append(sim)
+        sim.wait_line("sim: listening", 60)
+        ap = Child("autopilot", [
+            py, "-m", "autopilot_shim", "--params", str(out / "params.json"),
+            "--sim", f"127.0.0.1:{ports.hil}",
+            "--onboard-bind", f"127.0.0.1:{ports.onboard_bind}",
+            "--onboard-remote", f"127.0.0.1:{ports.onboard_remote}",
+            "--gcs-bind", f"127.0.0.1:{ports.gcs_bind}",
+            "--gcs-remote", f"127.0.0.1:{ports.gcs_remote}",
+            "--tlog", str(out / "flight.tlog")], out / "autopilot.log")
+        children.append(ap)
+        ap.wait_line("autopilot: ready", 60)
+        children.append(Child("mocap", [
+            py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
+            "--sync", f"127.0.0.1:{ports.sync}",
+            "--autopilot", f"127.0.0.1:{ports.onboard_bind}"], out / "mocap.log"))
+        print(f"sitl: up. GCS link: udp 127.0.0.1:{ports.gcs_bind} sends to "
+              f"{ports.gcs_remote}; onboard/API link: udp 127.0.0.1:{ports.onboard_bind} "
+              f"sends to {ports.onboard_remote}; logs in {out}. Ctrl-C stops.",
+              file=sys.stderr, flush=True)
+        pid, _ = os.wait()  # sleeps until a child exits (or Ctrl-C)
+        failed = next((c for c in children if c.proc.pid == pid), None)
+        name = failed.name if failed else f"process {pid}"
+        if failed is not None:
+            failed.proc.returncode = failed.proc.poll()
+        raise LaunchError(f"{name} exited:\n{failed.tail() if failed else ''}")
+    except LaunchError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("sitl: stopping every process", file=sys.stderr)
+        return 0
+    finally:
+        for c in reversed(children):
+            c.stop()
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Command-line interface of ``sitl``."""
     p = argparse.ArgumentParser(prog="sitl", description="monoflight SITL launcher")
@@ -331,6 +396,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--mocap-rate-hz", type=float, default=10.0)
     r.add_argument("--mocap-noise-m", type=float, default=0.01)
     r.add_argument("--mocap-latency", type=float, default=0.05)
+    u = sub.add_parser("up", help="a long-running SITL for MAVSDK, MAVProxy, QGC and gcs")
+    u.add_argument("--scenario", default=None, help="environment (wind, home) from a scenario")
+    u.add_argument("--speed", type=float, default=1.0, help="1 = real time (default)")
+    u.add_argument("--out", default="out/up")
+    u.add_argument("--airframe", default=None)
+    u.add_argument("--seed", type=int, default=None)
+    u.add_argument("--isolated", action="store_true", help="free ports everywhere")
     return p
 
 
@@ -339,6 +411,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.cmd == "run":
         return run(args)
+    if args.cmd == "up":
+        return up(args)
     return 2
 
 

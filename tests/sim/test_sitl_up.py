@@ -1,0 +1,79 @@
+"""`sitl up`: a long-running SITL that a plain MAVLink ground station can fly.
+
+GIVEN `sitl up --isolated --speed 0`
+WHEN a pymavlink ground station connects to the GCS link, arms and takes off
+THEN the vehicle reports PX4 modes, arms, climbs into the air, answers a parameter read,
+     and Ctrl-C stops every process.
+"""
+
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+from pymavlink import mavutil
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
+                             "--speed", "0", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()
+    m = re.search(r"GCS link: udp 127\.0\.0\.1:(\d+)", line)
+    if not m:
+        proc.kill()
+        pytest.fail(f"sitl up did not come up: {line}{proc.stderr.read()}")
+    yield proc, int(m.group(1))
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def wait(conn, typ, cond=lambda m: True, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = conn.recv_match(type=typ, blocking=True, timeout=0.5)
+        if m is not None and m.get_srcComponent() == 1 and cond(m):
+            return m
+    pytest.fail(f"no {typ} within {timeout} s")
+
+
+def test_a_mavlink_gcs_arms_takes_off_reads_a_parameter_and_ctrl_c_stops_all(sitl):
+    proc, gcs_port = sitl
+    kids = psutil.Process(proc.pid).children(recursive=True)
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255,
+                                      source_component=190)
+    conn.mav.heartbeat_send(6, 8, 0, 0, 0)  # so the autopilot knows where we are
+    hb = wait(conn, "HEARTBEAT")
+    assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+    assert hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+    conn.target_system, conn.target_component = 1, 1
+    assert conn.flightmode == "POSCTL"  # pymavlink decodes PX4 custom modes too
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # arming is refused until the attitude converges
+        conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                   1, 0, 0, 0, 0, 0, 0)
+        ack = wait(conn, "COMMAND_ACK", lambda m: m.command == 400)
+        if ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
+            break
+        assert ack.result == mavutil.mavlink.MAV_RESULT_DENIED
+    else:
+        pytest.fail("never armed")
+    conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0,
+                               float("nan"), float("nan"), float("nan"), 488.0 + 1.4)
+    assert wait(conn, "COMMAND_ACK", lambda m: m.command == 22).result == 0
+    wait(conn, "EXTENDED_SYS_STATE",
+         lambda m: m.landed_state == mavutil.mavlink.MAV_LANDED_STATE_IN_AIR, timeout=60)
+    wait(conn, "LOCAL_POSITION_NED", lambda m: m.z < -1.2, timeout=60)
+    conn.mav.param_request_read_send(1, 1, b"MPC_REF_W0", -1)
+    pv = wait(conn, "PARAM_VALUE", lambda m: m.param_id == "MPC_REF_W0")
+    assert pv.param_value == pytest.approx(2.5)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=30)
+    assert proc.returncode == 0
+    for k in kids:
+        assert not k.is_running() or k.status() == psutil.STATUS_ZOMBIE
