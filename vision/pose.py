@@ -121,7 +121,7 @@ def refine_pose(
     huber_px: float = 3.0,
     tukey_min_px: float = 2.0,
     inlier_px: float = 3.0,
-    iterations: tuple[int, int] = (5, 5),
+    iterations: tuple[int, int] = (4, 4),
     sigma_floor_px: float = 0.5,
     bases: np.ndarray | None = None,
     coarse_points: int = 60,

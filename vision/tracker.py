@@ -80,6 +80,8 @@ class TrackerConfig:
     poor_min_fraction: float = 0.3
     inlier_px: float = 2.5
     max_acquire_per_frame: int = 30
+    acquire_min_batch: int = 10
+    acquire_keyframes: int = 6
     refresh_per_frame: int = 10
     refresh_age_frames: int = 40
     acquire_max_tilt_deg: float = 25.0
@@ -471,11 +473,14 @@ class Tracker:
             tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(rel[2, 2])))))
             kf_ok[kid] = tilt < cfg.acquire_max_tilt_deg
             kf_angle[kid] = in_plane_angle_rad(rel)
-        tracked = np.isin(snap.point_ids, self._ids)
         need = cfg.max_features - len(self._ids)
         cand = np.zeros(0, np.int64)
-        if need > 0:
-            cand = np.flatnonzero(~tracked)
+        if need >= cfg.acquire_min_batch:
+            # candidates: untracked points created by the keyframes nearest to the camera
+            near = sorted(snap.keyframes, key=lambda k: float(
+                np.sum((snap.keyframes[k].pose.centre - cam_c) ** 2)))[:cfg.acquire_keyframes]
+            cand = np.flatnonzero(np.isin(snap.source_kf, near)
+                                  & ~np.isin(snap.point_ids, self._ids))
         # old tracks to re-anchor
         old = np.zeros(0, np.int64)
         if cfg.refresh_per_frame > 0 and len(self._age):
