@@ -62,6 +62,29 @@ class UdpLink:
     parser: Parser = field(default_factory=Parser)
     received: int = 0
     streams: StreamSet = field(default_factory=lambda: StreamSet(GCS_RATES_HZ))
+    outbox: list[bytes] = field(default_factory=list)
+
+    MAX_DATAGRAM = 1400  # stay under a typical MTU, as PX4's mavlink module does
+
+    def flush(self) -> None:
+        """Send what is queued: several MAVLink packets per datagram, like PX4."""
+        if not self.outbox:
+            return
+        chunks: list[bytes] = []
+        cur = b""
+        for pkt in self.outbox:
+            if cur and len(cur) + len(pkt) > self.MAX_DATAGRAM:
+                chunks.append(cur)
+                cur = b""
+            cur += pkt
+        chunks.append(cur)
+        self.outbox.clear()
+        for addr in self.remotes:
+            for c in chunks:
+                try:
+                    self.sock.sendto(c, addr)
+                except OSError:
+                    pass  # nobody listening there (yet): UDP, fire and forget
 
     def add_peer(self, addr: tuple[str, int]) -> None:
         if addr not in self.remotes:
@@ -108,6 +131,7 @@ class ShimDaemon:
             self._link_by_fd[ln.sock.fileno()] = ln
         self.busy_s = 0.0  # time spent handling HIL_SENSOR (PX4 "perf" style counter)
         self._act_msg = mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 0)
+        self._controls = [0.0] * 16
         self.time_usec = 0
         # The answer to the next sample (pipelined): motors off until the first tick.
         self._pending: bytes | None = self._actuators()
@@ -154,11 +178,13 @@ class ShimDaemon:
         pkt = self.enc.pack(msg)
         self._log(pkt)
         for ln in ([link] if link else self.links):
-            for addr in ln.remotes:
-                try:
-                    ln.sock.sendto(pkt, addr)
-                except OSError:
-                    pass  # nobody listening there (yet): UDP, fire and forget
+            ln.outbox.append(pkt)
+
+    def flush(self) -> None:
+        """Send everything queued on the UDP links."""
+        for ln in self.links:
+            if ln.outbox:
+                ln.flush()
 
     def poll_udp(self) -> None:
         """Handle everything queued on the UDP links."""
@@ -179,6 +205,7 @@ class ShimDaemon:
                     ln.received += 1
                     self._log(m.get_msgbuf())
                     self.handle(m, ln)
+        self.flush()
 
     # -- incoming ---------------------------------------------------------------------
     def handle(self, m: mavlink.MAVLink_message, link: UdpLink) -> None:
@@ -353,7 +380,9 @@ class ShimDaemon:
         motors = self.core.motors
         msg = self._act_msg
         msg.time_usec = self.time_usec
-        msg.controls = list(motors) + [0.0] * (16 - len(motors))
+        controls = self._controls
+        controls[: len(motors)] = motors
+        msg.controls = controls
         msg.mode = MAV_MODE_FLAG_SAFETY_ARMED if self.core.commander.armed else 0
         return self.enc.pack(msg)
 
@@ -399,6 +428,7 @@ class ShimDaemon:
         while cmd.events:
             self.statustext(cmd.events.pop(0))
         self._telemetry()
+        self.flush()
         self.busy_s += time.perf_counter() - t0
 
     def run(self) -> None:

@@ -65,6 +65,7 @@ def rig(tmp_path):
     gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sock.bind(("127.0.0.1", 0))
     gcs_sock.settimeout(5)
+    _BACKLOG.pop(id(gcs_sock), None)
     d.thread = th
     yield sim, d, gcs_sock, gcs
     sim.close()
@@ -86,12 +87,20 @@ def test_every_hil_sensor_gets_exactly_one_actuator_answer_in_order(rig):
     assert all(max(m.controls) == 0.0 for m in sim.answers)
 
 
+_BACKLOG: dict[int, list] = {}
+
+
 def _recv_type(sock, typ):
+    """Next message of ``typ`` on ``sock``; the autopilot packs several per datagram, so
+    messages read past are kept for the next call."""
+    backlog = _BACKLOG.setdefault(id(sock), [])
     p = Parser()
     while True:
-        for m in p.feed(sock.recv(65536)):
+        while backlog:
+            m = backlog.pop(0)
             if m.get_type() == typ:
                 return m
+        backlog.extend(p.feed(sock.recv(65536)))
 
 
 def test_arm_without_position_is_denied_with_a_reason(rig):
