@@ -25,13 +25,15 @@ from vision.pose import refine_pose
 
 @dataclass(frozen=True)
 class Relocalisation:
-    """A recovered ``pose`` (``T_cam_map``) with the matched ``point_ids`` and ``pixels``."""
+    """A recovered ``pose`` (``T_cam_map``) with the matched ``point_ids`` and ``pixels``;
+    ``covariance`` (6, 6) of the pose's left perturbation (see :mod:`vision.pose`)."""
 
     pose: Pose
     point_ids: np.ndarray
     pixels: np.ndarray
     n_matches: int
     n_inliers: int
+    covariance: np.ndarray
 
 
 class Relocaliser:
@@ -96,4 +98,4 @@ class Relocaliser:
         if n_in < self.min_inliers:
             return None
         keep = ref.inliers
-        return Relocalisation(ref.pose, ids[keep], px[keep], len(q_idx), n_in)
+        return Relocalisation(ref.pose, ids[keep], px[keep], len(q_idx), n_in, ref.covariance)

@@ -36,7 +36,7 @@ import numpy as np
 
 from vision.camera import CameraModel
 from vision.features import detect_fast_grid, in_plane_angle_rad, klt_from_patches
-from vision.geometry import Pose, matrix_to_quat, matrix_to_rotvec
+from vision.geometry import Pose, matrix_to_quat, matrix_to_rotvec, quat_to_matrix
 from vision.initialiser import initialise_two_view
 from vision.map import MapSnapshot
 from vision.mapper import KeyframeRequest, Mapper, MapperConfig
@@ -127,8 +127,6 @@ class TrackResult:
     @property
     def pose_cam_in_map(self) -> Pose:
         """``T_map_cam`` as a :class:`vision.geometry.Pose`."""
-        from vision.geometry import quat_to_matrix
-
         return Pose(quat_to_matrix(self.q_map_cam_wxyz), self.position_map)
 
     @property
@@ -349,8 +347,11 @@ class Tracker:
             if flow > cfg.init_min_flow_px:
                 res = self.finish_initialisation()
                 if res.success:
+                    assert self._pose is not None
+                    ref = refine_pose(self._pos, self.camera.unproject(self._px), self._pose,
+                                      self.focal_px, iterations=(0, 1))
                     return self._result(time_usec, TrackingQuality.POOR, n,
-                                        int(res.n_points), np.eye(6) * 1e-4, t0)
+                                        int(res.n_points), ref.covariance, t0)
         elif n < 30:
             # lost the reference: start again from this frame
             self._init_ref = None
@@ -450,9 +451,8 @@ class Tracker:
         self._sync_snapshot(snap)
         self.state = TrackerState.TRACKING
         self._acquire(image, snap)
-        cov = np.eye(6) * 1e-2
         return self._result(time_usec, TrackingQuality.POOR, found.n_matches, found.n_inliers,
-                            cov, t0, reloc=True)
+                            found.covariance, t0, reloc=True)
 
     # ------------------------------------------------------------------ acquisition
     def _acquire(self, image: np.ndarray, snap: MapSnapshot) -> None:

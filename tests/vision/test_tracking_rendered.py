@@ -9,10 +9,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sim.camera import CameraRenderer, Waypoint, demo_waypoints
+from sim.camera import CameraRenderer, Waypoint, demo_waypoints, quat_to_rot
 from sim.world import PoorRegion, WorldConfig, make_world
 from tests.vision.conftest import fly, tracked_pairs
+from vision.camera import R_BODY_CAM
 from vision.evaluation import absolute_trajectory_error, path_length
+from vision.geometry import matrix_to_rotvec
 from vision.mapper import Mapper
 from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality
 
@@ -41,6 +43,15 @@ def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_r
     assert np.ptp(gt[:, 2]) > 0.8
     ate = absolute_trajectory_error(est, gt)
     assert ate.rmse < 0.01 * flown, (ate.rmse, flown)
+    # orientations agree too: R_ned_cam(truth) = R_align @ R_map_cam(estimate)
+    worst = 0.0
+    for smp, res in zip(samples, results, strict=True):
+        if smp.time_usec < 3.55e6 or res.quality is TrackingQuality.LOST:
+            continue
+        r_true = quat_to_rot(smp.q_wxyz) @ R_BODY_CAM
+        r_est = ate.alignment.rotation @ res.pose_cam_in_map.rotation
+        worst = max(worst, float(np.linalg.norm(matrix_to_rotvec(r_true.T @ r_est))))
+    assert np.degrees(worst) < 1.0
     # covariances are proper and small compared with the map scale
     cov = after[-1].covariance
     assert np.all(np.linalg.eigvalsh(cov) > 0) and np.sqrt(cov[0, 0]) < 0.05
