@@ -228,3 +228,28 @@ def test_initialisation_needs_motion_and_frames_must_match(camera, outdoor_rende
         tracker.process(np.zeros((240, 376), np.uint8), 0)
     with pytest.raises(ValueError, match="uint8"):
         tracker.process(np.zeros((480, 752), np.float32), 0)
+
+
+def test_relocaliser_is_rotation_invariant(camera, outdoor_renderer):
+    tracker = Tracker(camera, threaded_mapper=False)
+    wps = [Waypoint(0, (0, 0, -2.0)), Waypoint(1, (0, 0, -2.0)), Waypoint(3.5, (0, 0.5, -2.0)),
+           Waypoint(4, (0, 0.5, -2.0)), Waypoint(7, (1.0, 0.5, -2.0))]
+    samples, results = fly(tracker, outdoor_renderer, wps)
+    est, gt = tracked_pairs(samples, results, 3.55)
+    align = absolute_trajectory_error(est, gt).alignment
+    snap = tracker.mapper.snapshot
+    for yaw in (0.0, 1.3, -2.5):
+        q = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        pos = np.array([0.5, 0.3, -2.1])
+        img = outdoor_renderer.render(pos, q)
+        found = tracker.relocaliser.relocalise(img, snap)
+        assert found is not None, yaw
+        centre = align.apply(found.pose.centre[None])[0]
+        assert np.linalg.norm(centre - pos) < 0.03
+        r_est = align.rotation @ found.pose.rotation.T
+        r_true = quat_to_rot(q) @ R_BODY_CAM
+        assert np.degrees(np.linalg.norm(matrix_to_rotvec(r_true.T @ r_est))) < 1.0
+        assert np.all(np.linalg.eigvalsh(found.covariance) > 0)
+    # a view of ground the map never saw is refused rather than guessed
+    far = outdoor_renderer.render(np.array([9.0, -7.0, -2.0]), np.array([1.0, 0, 0, 0]))
+    assert tracker.relocaliser.relocalise(far, snap) is None
