@@ -39,7 +39,7 @@ class Relocalisation:
 class Relocaliser:
     """ORB + PnP relocaliser (see the module docstring)."""
 
-    def __init__(self, camera: CameraModel, n_features: int = 1200, ratio: float = 0.8,
+    def __init__(self, camera: CameraModel, n_features: int = 800, ratio: float = 0.8,
                  min_inliers: int = 25, seed: int = 0) -> None:
         self.camera = camera
         self.focal_px = camera.focal_px()
