@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 NAN = float("nan")
 Vec3 = tuple[float, float, float]
@@ -120,6 +121,10 @@ class Commander:
         self._failsafe_hold_s = -1.0  # >= 0 while holding after an offboard loss
         self._rtl_stage = ""
         self.home_ned_m: Vec3 = (0.0, 0.0, 0.0)
+        self.mission: list[Any] = []  # mission.Leg items, in order
+        self.mission_idx = 0
+        self.reached: list[int] = []  # mission seqs reached, drained by the shell
+        self._leg_hold_s = -1.0
 
     # -- offboard ---------------------------------------------------------------------
     def offboard_input(self, sp: OffboardSetpoint) -> None:
@@ -170,8 +175,71 @@ class Commander:
         if sub == AutoSubMode.RTL:
             return self.rtl(est)
         if sub == AutoSubMode.MISSION:
-            return Outcome(Result.DENIED, "Mission denied: no mission")
+            return self.start_mission(est)
         return Outcome(Result.UNSUPPORTED, f"AUTO sub mode {sub} not supported")
+
+    def start_mission(self, est: EstimateStatus) -> Outcome:
+        """AUTO.MISSION from the current item (take-off first when on the ground)."""
+        if not self.mission:
+            return Outcome(Result.DENIED, "Mission denied: no mission")
+        if not self.armed:
+            return Outcome(Result.DENIED, "Mission denied: disarmed")
+        if not 0 <= self.mission_idx < len(self.mission):
+            self.mission_idx = 0
+        if self.landed and self.mission[self.mission_idx].kind != "takeoff":
+            return Outcome(Result.DENIED, "Mission denied: on the ground, no take-off item")
+        self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.MISSION
+        self._failsafe_hold_s = -1.0
+        self._leg_hold_s = -1.0
+        self._start_leg(est)
+        self.events.append("Mission started")
+        return Outcome(Result.ACCEPTED)
+
+    def _start_leg(self, est: EstimateStatus) -> None:
+        leg = self.mission[self.mission_idx]
+        p = est.pos_ned_m
+        t = leg.target_ned_m
+        if leg.kind == "takeoff":
+            z = t[2] if not math.isnan(t[2]) else self._ground_z_m - self.p.takeoff_alt_m
+            self.pos_cmd_ned_m = (p[0], p[1], z)
+            if self.landed:
+                self.landed = False
+                self.controller_active = True
+        elif leg.kind == "land":
+            self.pos_cmd_ned_m = (p[0] if math.isnan(t[0]) else t[0],
+                                  p[1] if math.isnan(t[1]) else t[1], p[2])
+        elif leg.kind == "rtl":
+            self.rtl(est)
+            self.mission_idx = len(self.mission)
+        else:
+            self.pos_cmd_ned_m = tuple(  # type: ignore[assignment]
+                p[i] if math.isnan(t[i]) else t[i] for i in range(3))
+
+    def _update_mission(self, dt_s: float, est: EstimateStatus) -> None:
+        if self.mission_idx >= len(self.mission):
+            return
+        leg = self.mission[self.mission_idx]
+        p, c = est.pos_ned_m, self.pos_cmd_ned_m
+        dist = math.sqrt(sum((p[i] - c[i]) ** 2 for i in range(3)))
+        if dist > leg.acceptance_m:
+            return
+        if self._leg_hold_s < 0.0:
+            self._leg_hold_s = 0.0
+        self._leg_hold_s += dt_s
+        if self._leg_hold_s < leg.hold_s:
+            return
+        self._leg_hold_s = -1.0
+        self.reached.append(leg.seq)
+        if leg.kind == "land":
+            self.land()
+            self.mission_idx = len(self.mission)
+            return
+        self.mission_idx += 1
+        if self.mission_idx < len(self.mission):
+            self._start_leg(est)
+        else:
+            self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
+            self.events.append("Mission finished, holding")
 
     def rtl(self, est: EstimateStatus) -> Outcome:
         """Return to launch: climb to the return height, fly home, land."""
@@ -289,6 +357,8 @@ class Commander:
                 self.land()
         if self.sub_mode == AutoSubMode.RTL and self.main_mode == MainMode.AUTO:
             self._update_rtl(est)
+        if self.sub_mode == AutoSubMode.MISSION and self.main_mode == MainMode.AUTO:
+            self._update_mission(dt_s, est)
         if self.sub_mode == AutoSubMode.TAKEOFF and self.main_mode == MainMode.AUTO:
             if abs(est.pos_ned_m[2] - self.pos_cmd_ned_m[2]) < self.p.takeoff_done_m:
                 self.sub_mode = AutoSubMode.LOITER

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from autopilot_shim.commander import OffboardSetpoint, Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
+from autopilot_shim.mission import MissionItem, MissionServer, to_targets
 from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
 from autopilot_shim.params import PARAMS, ParamError, load_params
 from autopilot_shim.quat import quat_yaw
@@ -137,6 +138,9 @@ class ShimDaemon:
         self._pending: bytes | None = self._actuators()
         self.hil_parser = Parser()
         self.param_server = ParamServer(p)
+        self.missions = MissionServer(self.sysid, self.compid)
+        for ln in self.links:
+            ln.streams.set_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1_000_000)
         self._deferred: list[tuple[mavlink.MAVLink_message, UdpLink]] = []
         self.time_usec = 0
         self.ticks = 0
@@ -234,6 +238,10 @@ class ShimDaemon:
             while self._deferred:
                 msg, ln = self._deferred.pop(0)
                 self.send(msg, ln)
+        elif mid in MISSION_MSGS:
+            if m.target_system in (0, self.sysid) and m.target_component in (0, self.compid):
+                for out in self.handle_mission(m):
+                    self.send(out, link)
         elif mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             if m.target_system in (0, self.sysid):
                 sp = offboard_setpoint(m, self.time_usec, self.core)
@@ -244,6 +252,40 @@ class ShimDaemon:
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
             if m.tc1 == 0:  # a request: answer with our clock (sim time, ns)
                 self.send(mavlink.MAVLink_timesync_message(self.time_usec * 1000, m.ts1), link)
+
+    def handle_mission(self, m: mavlink.MAVLink_message) -> list[mavlink.MAVLink_message]:
+        """Mission protocol messages; a new mission replaces the commander's legs."""
+        srv = self.missions
+        peer = (m.get_srcSystem(), m.get_srcComponent())
+        now_s = self.time_usec * 1e-6
+        mid = m.get_msgId()
+        mtype = int(getattr(m, "mission_type", 0))
+        if mid == mavlink.MAVLINK_MSG_ID_MISSION_COUNT:
+            out = srv.on_count(int(m.count), mtype, peer, now_s)
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT:
+            out = srv.on_item_int(MissionItem.from_msg(m), peer, now_s)
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
+            out = srv.on_request_list(mtype, peer)
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT:
+            out = srv.on_request_int(int(m.seq), mtype, peer)
+        elif mid in (mavlink.MAVLINK_MSG_ID_MISSION_REQUEST, mavlink.MAVLINK_MSG_ID_MISSION_ITEM):
+            self.statustext("Mission: use the INT messages (MISSION_REQUEST_INT)", severity=4)
+            out = srv.on_request_float(peer)
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL:
+            out = srv.on_clear_all(mtype, peer)
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT:
+            out = srv.set_current(int(m.seq))
+            self.core.commander.mission_idx = srv.current
+        else:  # MISSION_ACK from a ground station closing a download
+            out = []
+        if srv.changed:
+            srv.changed = False
+            p = self.core.params
+            cmd = self.core.commander
+            cmd.mission = to_targets(srv.items, (p["NAV_HOME_LAT"], p["NAV_HOME_LON"],
+                                                 p["NAV_HOME_ALT"]), p["NAV_ACC_RAD"])
+            cmd.mission_idx = 0
+        return out
 
     def _param_value(self, v: ParamValue, link: UdpLink | None) -> None:
         self.send(mavlink.MAVLink_param_value_message(
@@ -294,6 +336,14 @@ class ShimDaemon:
             return cmd.land()
         if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return cmd.rtl(core.status())
+        if c == mavlink.MAV_CMD_MISSION_START:
+            if m.param1 >= 0 and int(m.param1) < len(cmd.mission):
+                cmd.mission_idx = int(m.param1)
+            return cmd.start_mission(core.status())
+        if c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
+            self.missions.set_current(int(m.param1))
+            cmd.mission_idx = self.missions.current
+            return Outcome(Result.ACCEPTED)
         if c == mavlink.MAV_CMD_DO_SET_MODE:
             if not int(m.param1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return Outcome(Result.UNSUPPORTED, "Only PX4 custom modes are supported")
@@ -362,6 +412,10 @@ class ShimDaemon:
             return self.heartbeat_msg()
         if msgid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return self.extended_sys_state_msg()
+        if msgid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+            self.missions.current = min(self.core.commander.mission_idx,
+                                        max(0, len(self.missions.items) - 1))
+            return self.missions.mission_current()
         return self.telemetry.build(msgid)
 
     def _telemetry(self) -> None:
@@ -427,6 +481,11 @@ class ShimDaemon:
         cmd = self.core.commander
         while cmd.events:
             self.statustext(cmd.events.pop(0))
+        while cmd.reached:
+            self.send(mavlink.MAVLink_mission_item_reached_message(cmd.reached.pop(0)))
+            self.send(self.build(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT))
+        for out in self.missions.update(self.time_usec * 1e-6):
+            self.send(out)
         self._telemetry()
         self.flush()
         self.busy_s += time.perf_counter() - t0
@@ -483,6 +542,13 @@ class ShimDaemon:
 
 
 SETPOINT_LIMIT_M = 10_000.0
+MISSION_MSGS = {
+    mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
+    mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
+    mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+}
 
 
 def offboard_setpoint(m: mavlink.MAVLink_message, now_usec: int, core: FlightCore

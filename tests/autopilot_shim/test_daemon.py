@@ -222,3 +222,33 @@ def test_offboard_without_setpoints_is_denied_and_bad_setpoints_are_counted(rig)
     assert d.setpoints_rejected == 2
     sp = d.core.commander.offboard_sp
     assert sp is not None and sp.pos_ned_m == (2.0, 0.0, -1.0)
+
+
+def test_mission_upload_download_over_udp_and_plain_mission_request_refused(rig):
+    from tests.autopilot_shim.test_mission import mission4
+
+    sim, d, gcs_sock, gcs = rig
+    items = mission4()
+    _send(gcs_sock, gcs, mavlink.MAVLink_mission_count_message(1, 1, len(items), 0))
+    t = 1000
+    for it in items:
+        sim.step(t)
+        t += 1000
+        req = _recv_type(gcs_sock, "MISSION_REQUEST_INT")
+        assert req.seq == it.seq
+        _send(gcs_sock, gcs, it.to_msg(1, 1))
+    sim.step(t)
+    assert _recv_type(gcs_sock, "MISSION_ACK").type == mavlink.MAV_MISSION_ACCEPTED
+    assert [lg.kind for lg in d.core.commander.mission] == ["takeoff", "waypoint", "waypoint",
+                                                             "land"]
+    _send(gcs_sock, gcs, mavlink.MAVLink_mission_request_list_message(1, 1, 0))
+    sim.step(t + 1000)
+    assert _recv_type(gcs_sock, "MISSION_COUNT").count == 4
+    _send(gcs_sock, gcs, mavlink.MAVLink_mission_request_int_message(1, 1, 2, 0))
+    sim.step(t + 2000)
+    got = _recv_type(gcs_sock, "MISSION_ITEM_INT")
+    assert (got.seq, got.x, got.y) == (2, items[2].x, items[2].y)
+    assert got.z == pytest.approx(items[2].z, abs=1e-6)  # float32 on the wire
+    _send(gcs_sock, gcs, mavlink.MAVLink_mission_request_message(1, 1, 0, 0))
+    sim.step(t + 3000)
+    assert _recv_type(gcs_sock, "MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
