@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -27,16 +29,21 @@ def outdoor_renderer(camera, outdoor_world):
     return CameraRenderer(camera, outdoor_world, seed=2)
 
 
-def fly(tracker, renderer, waypoints, rate_hz=20.0, finish_init_s=3.5, on_frame=None):
+def fly(tracker, renderer, waypoints, rate_hz=20.0, finish_init_s=3.5, on_frame=None,
+        cpu_times=None):
     """Render a scripted flight into a tracker, PTAM-style init (start at 0, finish at
-    ``finish_init_s``). Returns (samples, results)."""
+    ``finish_init_s``). Returns (samples, results). ``cpu_times``: a list that receives the
+    CPU time of this thread spent in each ``process`` call (immune to other processes)."""
     samples = scripted_flight(waypoints, rate_hz)
     results = []
     tracker.start_initialisation()
     finished = False
     for s in samples:
         img = renderer.render(s.pos_ned_m, s.q_wxyz)
+        c0 = time.thread_time()
         r = tracker.process(img, s.time_usec)
+        if cpu_times is not None:
+            cpu_times.append(time.thread_time() - c0)
         if not finished and s.time_usec >= finish_init_s * 1e6:
             res = tracker.finish_initialisation()
             assert res.success, res.message
