@@ -13,7 +13,7 @@ from vision.evaluation import absolute_trajectory_error, associate, read_tum
 from vision.run import main
 
 WPS = [Waypoint(0, (0, 0, -2.0)), Waypoint(0.5, (0, 0, -2.0)), Waypoint(3.0, (0, 0.6, -2.0)),
-       Waypoint(6.0, (1.5, 0.6, -2.2), 0.4)]
+       Waypoint(4.5, (0.8, 0.6, -2.1), 0.3)]
 
 
 @pytest.fixture

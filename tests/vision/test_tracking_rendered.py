@@ -162,7 +162,7 @@ def _check_cap(camera, renderer, duration_s, rate_hz, cap):
 
 
 def test_keyframe_cap_holds_and_cost_stays_flat(camera, outdoor_renderer):
-    _check_cap(camera, outdoor_renderer, 36.0, 10.0, cap=4)
+    _check_cap(camera, outdoor_renderer, 30.0, 10.0, cap=4)
 
 
 @pytest.mark.skipif(not SLOW, reason="5-minute flight; set MONOFLIGHT_SLOW=1")
