@@ -3,12 +3,13 @@ baselines measured in the same invocation)."""
 
 from __future__ import annotations
 
-from bench import bench_lockstep, bench_tick
+from bench import bench_lockstep, bench_tick, bench_tracker
 
 
 def main() -> int:
     rows: list[tuple[str, str, float]] = []
-    for name, mod in (("shim 1 kHz tick", bench_tick), ("lockstep", bench_lockstep)):
+    for name, mod in (("shim 1 kHz tick", bench_tick), ("lockstep", bench_lockstep),
+                      ("tracker", bench_tracker)):
         for k, v in mod.run().items():
             rows.append((name, k, v))
     width = max(len(k) for _, k, _ in rows)
