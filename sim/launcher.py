@@ -117,6 +117,23 @@ class Child:
         self._log.close()
 
 
+def pin_lockstep_pair(sim_pid: int, autopilot_pid: int) -> bool:
+    """Put the sim and the autopilot on different cores (when there are two or more).
+
+    The lockstep is a ping-pong of two busy processes; left to the scheduler they
+    sometimes share a core and then take turns, which halves the real-time factor.
+    """
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2:
+            return False
+        os.sched_setaffinity(sim_pid, {cpus[0]})
+        os.sched_setaffinity(autopilot_pid, {cpus[1]})
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 class ScenarioDriver:
     """The ground station side of a scenario, woken by the sim at exact sim times."""
 
@@ -274,6 +291,8 @@ def run(args: argparse.Namespace) -> int:
         ap = Child("autopilot", ap_argv, out / "autopilot.log")
         children.append(ap)
         ap.wait_line("autopilot: ready", 60)
+        if not args.no_pin:
+            pin_lockstep_pair(sim.proc.pid, ap.proc.pid)
         mocap = Child("mocap", [py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
                                 "--rate-hz", str(args.mocap_rate_hz), "--noise-m",
                                 str(args.mocap_noise_m), "--latency", str(args.mocap_latency),
@@ -393,6 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="use free ports everywhere (parallel runs, tests)")
     r.add_argument("--params", dest="extra_params", default=None,
                    help="extra autopilot parameter file")
+    r.add_argument("--no-pin", action="store_true",
+                   help="do not put the sim and the autopilot on separate cores")
     r.add_argument("--mocap-rate-hz", type=float, default=10.0)
     r.add_argument("--mocap-noise-m", type=float, default=0.01)
     r.add_argument("--mocap-latency", type=float, default=0.05)
