@@ -226,9 +226,9 @@ class SimDaemon:
         msg.pressure_alt = s.pressure_alt_m
         msg.temperature = s.temperature_degc
         msg.fields_updated = s.fields_updated
-        out = self.enc.pack(msg)
-        if self.steps % self.truth_every == 0:
-            out += self.enc.pack(self._truth_msg(self.sim.truth))
+        self._send_hil(self.enc.pack(msg))
+
+    def _send_hil(self, out: bytes) -> None:
         assert self.hil is not None
         try:
             sent = self.hil.send(out)  # ~100 bytes: fits the socket buffer in one go
@@ -312,8 +312,11 @@ class SimDaemon:
                 if self._stop:
                     break
                 self._send_sensors()
-                # While the autopilot answers: bookkeeping and the next step's disturbances.
+                # While the autopilot answers: ground truth (its own write, off the
+                # critical path), bookkeeping and the next step's disturbances.
                 truth = sim.truth
+                if self.steps % self.truth_every == 0:
+                    self._send_hil(self.enc.pack(self._truth_msg(truth)))
                 self.history.append(truth)
                 if self.steps % self.record_every == 0:
                     self._record(truth)
