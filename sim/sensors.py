@@ -51,35 +51,61 @@ class _Block:
 
 
 class Imu:
-    """Accelerometer and gyro: truth + bias (random walk) + white noise, body FRD."""
+    """Accelerometer and gyro: truth + bias (random walk) + white noise, body FRD.
+
+    Noise and bias walk are drawn 1000 samples at a time (one numpy call and a cumulative
+    sum), so a sample costs six additions in the 1 kHz loop.
+    """
+
+    BLOCK = 1000
 
     def __init__(self, spec: ImuSpec, rng: np.random.Generator, rate_hz: float = 1000.0) -> None:
         self.spec = spec
-        self._noise = _Block(rng, 12)
+        self._rng = rng
         sa = spec.accel_bias_initial_mps2
         sg = spec.gyro_bias_initial_rad_s
         b = rng.standard_normal(6)
-        self.accel_bias_frd_mps2 = [float(b[i]) * sa for i in range(3)]
-        self.gyro_bias_frd_rad_s = [float(b[3 + i]) * sg for i in range(3)]
-        self._sa = spec.accel_noise_density_mps2_per_sqrthz * math.sqrt(rate_hz)
-        self._sg = spec.gyro_noise_density_rad_s_per_sqrthz * math.sqrt(rate_hz)
+        self._bias = np.array([b[0] * sa, b[1] * sa, b[2] * sa, b[3] * sg, b[4] * sg, b[5] * sg])
+        self._bias_rows: np.ndarray = self._bias[None, :]
+        self._white = np.array([spec.accel_noise_density_mps2_per_sqrthz] * 3
+                               + [spec.gyro_noise_density_rad_s_per_sqrthz] * 3) * math.sqrt(
+                                   rate_hz)
+        self._off: list[list[float]] = []
+        self._i = 0
+
+    def _refill(self, dt_s: float) -> None:
+        n = self._rng.standard_normal((self.BLOCK, 12))
+        rw = math.sqrt(dt_s)
+        walk = np.array([self.spec.accel_bias_random_walk_mps3_per_sqrthz] * 3
+                        + [self.spec.gyro_bias_random_walk_rad_s2_per_sqrthz] * 3) * rw
+        bias = self._bias + np.cumsum(n[:, 6:] * walk, axis=0)
+        self._bias = bias[-1].copy()
+        self._bias_rows = bias
+        self._off = (bias + n[:, :6] * self._white).tolist()
+        self._i = 0
+
+    @property
+    def accel_bias_frd_mps2(self) -> Vec3:
+        """Current accelerometer bias [m/s^2]."""
+        b = self._bias_rows[max(0, self._i - 1)]
+        return (float(b[0]), float(b[1]), float(b[2]))
+
+    @property
+    def gyro_bias_frd_rad_s(self) -> Vec3:
+        """Current gyro bias [rad/s]."""
+        b = self._bias_rows[max(0, self._i - 1)]
+        return (float(b[3]), float(b[4]), float(b[5]))
 
     def update(self, dt_s: float, specific_force_frd_mps2: Vec3, rates_frd_rad_s: Vec3
                ) -> tuple[Vec3, Vec3]:
         """Return (accelerometer [m/s^2], gyro [rad/s]) for one sample."""
-        n = self._noise.next()
-        rw = math.sqrt(dt_s)
-        ra = self.spec.accel_bias_random_walk_mps3_per_sqrthz * rw
-        rg = self.spec.gyro_bias_random_walk_rad_s2_per_sqrthz * rw
-        ab, gb = self.accel_bias_frd_mps2, self.gyro_bias_frd_rad_s
-        for i in range(3):
-            ab[i] += ra * n[6 + i]
-            gb[i] += rg * n[9 + i]
-        sa, sg = self._sa, self._sg
+        if self._i >= len(self._off):
+            self._refill(dt_s)
+        o = self._off[self._i]
+        self._i += 1
         f, w = specific_force_frd_mps2, rates_frd_rad_s
-        acc = (f[0] + ab[0] + sa * n[0], f[1] + ab[1] + sa * n[1], f[2] + ab[2] + sa * n[2])
-        gyr = (w[0] + gb[0] + sg * n[3], w[1] + gb[1] + sg * n[4], w[2] + gb[2] + sg * n[5])
-        return acc, gyr
+        return ((f[0] + o[0], f[1] + o[1], f[2] + o[2]),
+                (w[0] + o[3], w[1] + o[4], w[2] + o[5]))
 
 
 def rotate_world_to_body(q_wxyz: tuple[float, float, float, float], v: Vec3) -> Vec3:

@@ -165,3 +165,17 @@ def test_autopilot_params_describe_the_airframe_as_px4_control_allocation():
     assert p["CA_ROTOR0_PX"] > 0 and p["CA_ROTOR0_PY"] > 0
     assert p["CA_ROTOR0_KM"] > 0 and p["CA_ROTOR2_KM"] < 0  # CCW positive, CW negative
     assert sum(p[f"CA_ROTOR{i}_CT"] for i in range(4)) == pytest.approx(32.0, rel=0.01)
+
+
+def test_imu_bias_random_walk_grows_with_the_datasheet_density():
+    # 60 seeded IMUs, 4 s each: the spread of the gyro-bias change is density * sqrt(t).
+    changes = []
+    for seed in range(60):
+        imu = Imu(AF.imu, np.random.default_rng(seed))
+        imu.update(0.001, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0))
+        b0 = imu.gyro_bias_frd_rad_s[0]
+        for _ in range(4000):
+            imu.update(0.001, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0))
+        changes.append(imu.gyro_bias_frd_rad_s[0] - b0)
+    expected = AF.imu.gyro_bias_random_walk_rad_s2_per_sqrthz * math.sqrt(4.0)
+    assert np.std(changes) == pytest.approx(expected, rel=0.3)
