@@ -246,6 +246,57 @@ class ScenarioDriver:
             s.close()
 
 
+@dataclass(frozen=True)
+class StackOptions:
+    """How to start one SITL stack (sim, autopilot, mocap)."""
+
+    speed: float = 0.0
+    sync_clients: int = 2
+    sim_extra: tuple[str, ...] = ()
+    autopilot_extra: tuple[str, ...] = ()
+    mocap_extra: tuple[str, ...] = ()
+    pin: bool = True
+
+
+def start_stack(sc: Scenario, params: dict[str, float], ports: Ports, out: Path,
+                opt: StackOptions, children: list[Child]) -> tuple[Child, Child]:
+    """Start sim, autopilot and mocap (appended to ``children`` as they start, so the
+    caller stops whatever did start); returns (sim, autopilot)."""
+    py = sys.executable
+    params_path = out / "params.json"
+    params_path.write_text(json.dumps(params, indent=1))
+    sim = Child("sim", [py, "-m", "sim", "--seed", str(sc.seed), "--airframe", sc.airframe,
+                        "--speed", str(opt.speed), "--hil-port", str(ports.hil),
+                        "--sync-port", str(ports.sync), "--sync-clients",
+                        str(opt.sync_clients), "--truth-out", str(out / "truth.npz"),
+                        *opt.sim_extra], out / "sim.log")
+    children.append(sim)
+    sim.wait_line("sim: listening", 60)
+    ap = Child("autopilot", [
+        py, "-m", "autopilot_shim", "--params", str(params_path),
+        "--sim", f"127.0.0.1:{ports.hil}",
+        "--onboard-bind", f"127.0.0.1:{ports.onboard_bind}",
+        "--onboard-remote", f"127.0.0.1:{ports.onboard_remote}",
+        "--gcs-bind", f"127.0.0.1:{ports.gcs_bind}",
+        "--gcs-remote", f"127.0.0.1:{ports.gcs_remote}",
+        "--tlog", str(out / "flight.tlog"), *opt.autopilot_extra], out / "autopilot.log")
+    children.append(ap)
+    ap.wait_line("autopilot: ready", 60)
+    if opt.pin:
+        pin_lockstep_pair(sim.proc.pid, ap.proc.pid)
+    children.append(Child("mocap", [
+        py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
+        "--sync", f"127.0.0.1:{ports.sync}", "--autopilot",
+        f"127.0.0.1:{ports.onboard_bind}", *opt.mocap_extra], out / "mocap.log"))
+    return sim, ap
+
+
+def home_params(sc: Scenario) -> dict[str, float]:
+    """Autopilot parameters that anchor the local frame at the scenario's home."""
+    return {"NAV_HOME_LAT": sc.home.lat_deg, "NAV_HOME_LON": sc.home.lon_deg,
+            "NAV_HOME_ALT": sc.home.alt_m}
+
+
 def run(args: argparse.Namespace) -> int:
     """``sitl run``."""
     try:
@@ -262,44 +313,20 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     ports = Ports.isolated() if args.isolated else Ports()
     params = autopilot_params(af)
-    params.update({"MIS_TAKEOFF_ALT": sc.takeoff_alt_m, "NAV_HOME_LAT": sc.home.lat_deg,
-                   "NAV_HOME_LON": sc.home.lon_deg, "NAV_HOME_ALT": sc.home.alt_m})
-    params_path = out / "params.json"
-    params_path.write_text(json.dumps(params, indent=1))
-    py = sys.executable
+    params.update({"MIS_TAKEOFF_ALT": sc.takeoff_alt_m, **home_params(sc)})
     tlog = out / "flight.tlog"
     truth = out / "truth.npz"
     children: list[Child] = []
     wall0 = time.monotonic()
+    opt = StackOptions(
+        speed=args.speed, sync_clients=2, sim_extra=("--scenario", args.scenario),
+        autopilot_extra=("--tlog-base-usec", str(TLOG_BASE_USEC))
+        + (("--params", args.extra_params) if args.extra_params else ()),
+        mocap_extra=("--rate-hz", str(args.mocap_rate_hz), "--noise-m",
+                     str(args.mocap_noise_m), "--latency", str(args.mocap_latency)),
+        pin=not args.no_pin)
     try:
-        sim = Child("sim", [py, "-m", "sim", "--scenario", args.scenario, "--seed",
-                            str(sc.seed), "--airframe", sc.airframe, "--speed", str(args.speed),
-                            "--hil-port", str(ports.hil), "--sync-port", str(ports.sync),
-                            "--sync-clients", "2", "--truth-out", str(truth)],
-                    out / "sim.log")
-        children.append(sim)
-        sim.wait_line("sim: listening", 60)
-        ap_argv = [py, "-m", "autopilot_shim", "--params", str(params_path),
-                   "--sim", f"127.0.0.1:{ports.hil}",
-                   "--onboard-bind", f"127.0.0.1:{ports.onboard_bind}",
-                   "--onboard-remote", f"127.0.0.1:{ports.onboard_remote}",
-                   "--gcs-bind", f"127.0.0.1:{ports.gcs_bind}",
-                   "--gcs-remote", f"127.0.0.1:{ports.gcs_remote}",
-                   "--tlog", str(tlog), "--tlog-base-usec", str(TLOG_BASE_USEC)]
-        if args.extra_params:
-            ap_argv += ["--params", args.extra_params]
-        ap = Child("autopilot", ap_argv, out / "autopilot.log")
-        children.append(ap)
-        ap.wait_line("autopilot: ready", 60)
-        if not args.no_pin:
-            pin_lockstep_pair(sim.proc.pid, ap.proc.pid)
-        mocap = Child("mocap", [py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
-                                "--rate-hz", str(args.mocap_rate_hz), "--noise-m",
-                                str(args.mocap_noise_m), "--latency", str(args.mocap_latency),
-                                "--sync", f"127.0.0.1:{ports.sync}",
-                                "--autopilot", f"127.0.0.1:{ports.onboard_bind}"],
-                      out / "mocap.log")
-        children.append(mocap)
+        sim, ap = start_stack(sc, params, ports, out, opt, children)
         driver = ScenarioDriver(sc, ports)
         print(f"sitl: flying {sc.name} (seed {sc.seed}); logs in {out}", file=sys.stderr,
               flush=True)
@@ -345,36 +372,13 @@ def up(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ports = Ports.isolated() if args.isolated else Ports()
-    params = autopilot_params(af)
-    params.update({"NAV_HOME_LAT": sc.home.lat_deg, "NAV_HOME_LON": sc.home.lon_deg,
-                   "NAV_HOME_ALT": sc.home.alt_m})
-    (out / "params.json").write_text(json.dumps(params, indent=1))
-    py = sys.executable
+    params = {**autopilot_params(af), **home_params(sc)}
     children: list[Child] = []
+    opt = StackOptions(speed=args.speed, sync_clients=1,
+                       sim_extra=("--scenario", args.scenario, "--max-time", "1e9")
+                       if args.scenario else ())
     try:
-        sim_argv = [py, "-m", "sim", "--seed", str(sc.seed), "--airframe", sc.airframe,
-                    "--speed", str(args.speed), "--hil-port", str(ports.hil),
-                    "--sync-port", str(ports.sync), "--sync-clients", "1",
-                    "--truth-out", str(out / "truth.npz")]
-        if args.scenario:
-            sim_argv += ["--scenario", args.scenario, "--max-time", "1e9"]
-        sim = Child("sim", sim_argv, out / "sim.log")
-        children.append(sim)
-        sim.wait_line("sim: listening", 60)
-        ap = Child("autopilot", [
-            py, "-m", "autopilot_shim", "--params", str(out / "params.json"),
-            "--sim", f"127.0.0.1:{ports.hil}",
-            "--onboard-bind", f"127.0.0.1:{ports.onboard_bind}",
-            "--onboard-remote", f"127.0.0.1:{ports.onboard_remote}",
-            "--gcs-bind", f"127.0.0.1:{ports.gcs_bind}",
-            "--gcs-remote", f"127.0.0.1:{ports.gcs_remote}",
-            "--tlog", str(out / "flight.tlog")], out / "autopilot.log")
-        children.append(ap)
-        ap.wait_line("autopilot: ready", 60)
-        children.append(Child("mocap", [
-            py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
-            "--sync", f"127.0.0.1:{ports.sync}",
-            "--autopilot", f"127.0.0.1:{ports.onboard_bind}"], out / "mocap.log"))
+        start_stack(sc, params, ports, out, opt, children)
         print(f"sitl: up. GCS link: udp 127.0.0.1:{ports.gcs_bind} sends to "
               f"{ports.gcs_remote}; onboard/API link: udp 127.0.0.1:{ports.onboard_bind} "
               f"sends to {ports.onboard_remote}; logs in {out}. Ctrl-C stops.",
