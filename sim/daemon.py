@@ -123,6 +123,7 @@ class SimDaemon:
         self.record_every = max(1, int(round(1000.0 / record_rate_hz)))
         self.max_time_us = int(max_time_s * 1e6) if math.isfinite(max_time_s) else 2**62
         self.answer_timeout_s = answer_timeout_s
+        self.camera: Any = None  # a sim.camera_publisher.CameraPublisher when enabled
         self.enc = Encoder(sysid=1, compid=51)
         self._sensor_msg = mavlink.MAVLink_hil_sensor_message(
             0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -317,6 +318,8 @@ class SimDaemon:
                 truth = sim.truth
                 if self.steps % self.truth_every == 0:
                     self._send_hil(self.enc.pack(self._truth_msg(truth)))
+                if self.camera is not None and self.camera.due(t_us):
+                    self.camera.capture(truth)
                 self.history.append(truth)
                 if self.steps % self.record_every == 0:
                     self._record(truth)
@@ -376,6 +379,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-time", type=float, default=None, help="stop after this sim time [s]")
     p.add_argument("--truth-out", default=None, help="write the 200 Hz truth here (.npz)")
     p.add_argument("--connect-timeout", type=float, default=60.0)
+    p.add_argument("--camera", default=None, metavar="CALIB.json",
+                   help="render the downward camera with this calibration, publish on Zenoh")
+    p.add_argument("--camera-rate-hz", type=float, default=20.0)
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -399,6 +409,20 @@ def main(argv: list[str] | None = None) -> int:
     d = SimDaemon(sim, host=args.host, hil_port=args.hil_port, sync_port=args.sync_port,
                   sync_clients=args.sync_clients, speed=args.speed,
                   truth_rate_hz=args.truth_rate_hz, max_time_s=max_time)
+    if args.camera:
+        from sim.camera_publisher import CameraPublisher
+        from vision.camera import CalibrationError
+
+        try:
+            d.camera = CameraPublisher(args.camera, scenario.world, scenario.seed,
+                                       args.camera_rate_hz, args.zenoh_listen,
+                                       args.zenoh_connect)
+        except (CalibrationError, OSError) as exc:
+            print(f"sim: error: camera: {exc}", file=sys.stderr)
+            return 2
+        except Exception as exc:  # zenoh raises its own error type for bad endpoints
+            print(f"sim: error: zenoh: {exc}", file=sys.stderr)
+            return 2
     try:
         d.bind()
     except OSError as exc:
@@ -422,5 +446,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.truth_out:
             d.save_truth(Path(args.truth_out))
         d.close()
+        if d.camera is not None:
+            log.info("camera: %d frames published", d.camera.published)
+            d.camera.close()
         sim.close()
     return code

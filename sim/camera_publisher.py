@@ -1,0 +1,54 @@
+"""The sim's camera on Zenoh: render at sim times, publish :class:`CameraFrame` payloads.
+
+A shell around the pure :class:`sim.camera.CameraRenderer`: ``due(time_usec)`` says when
+a frame is to be taken (``rate_hz`` on the sim clock), ``capture(truth)`` renders it from
+the true pose and publishes it on :func:`sim.keys.camera_frame_key`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from sim.camera import CameraFrame, CameraRenderer
+from sim.keys import camera_frame_key, zenoh_config
+from sim.plant import Truth
+from sim.world import WorldConfig, make_world
+from vision.camera import CameraModel
+
+
+class CameraPublisher:
+    """Renders and publishes one camera (see module docstring)."""
+
+    def __init__(self, calib_path: str | Path, world_kind: str, seed: int, rate_hz: float,
+                 listen: list[str] | None = None, connect: list[str] | None = None,
+                 name: str = "down") -> None:
+        calib = CameraModel.load(calib_path)
+        world = make_world(WorldConfig(kind=world_kind, seed=seed))
+        self.renderer = CameraRenderer(calib, world, seed=seed + 1)
+        self.period_usec = int(round(1e6 / rate_hz))
+        self.next_usec = 0
+        self.key = camera_frame_key(name)
+        self.session = zenoh.open(zenoh_config(listen, connect))
+        self.publisher = self.session.declare_publisher(self.key)
+        self.published = 0
+
+    def due(self, time_usec: int) -> bool:
+        """True when a frame is to be taken at ``time_usec``."""
+        return time_usec >= self.next_usec
+
+    def capture(self, truth: Truth) -> CameraFrame:
+        """Render the frame seen from ``truth`` and publish it."""
+        self.next_usec = truth.time_usec + self.period_usec
+        img = self.renderer.render(np.asarray(truth.pos_ned_m), np.asarray(truth.q_wxyz))
+        frame = CameraFrame.from_image(img, truth.time_usec)
+        self.publisher.put(frame.encode())
+        self.published += 1
+        return frame
+
+    def close(self) -> None:
+        """Undeclare and close the Zenoh session."""
+        self.publisher.undeclare()
+        self.session.close()
