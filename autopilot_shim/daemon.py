@@ -147,6 +147,7 @@ class ShimDaemon:
         self.vision_accepted = 0
         self.vision_rejected = 0
         self.setpoints_rejected = 0
+        self.forwarded = 0
 
     @staticmethod
     def _udp(name: str, bind: tuple[str, int], remote: tuple[str, int]) -> UdpLink:
@@ -212,8 +213,32 @@ class ShimDaemon:
         self.flush()
 
     # -- incoming ---------------------------------------------------------------------
+    def route(self, m: mavlink.MAVLink_message, link: UdpLink) -> bool:
+        """PX4-style forwarding; True if ``m`` is also for this autopilot to handle.
+
+        Addressed to another system, or to another component of this one (the companion is
+        component 197): forwarded to the other links only. Broadcast from a component
+        other than this one: forwarded to the other links and handled here too.
+        """
+        ts = getattr(m, "target_system", None)
+        tc = getattr(m, "target_component", None)
+        mine = True
+        if ts is not None and ts not in (0, self.sysid):
+            mine = False
+        elif tc is not None and ts == self.sysid and tc not in (0, self.compid):
+            mine = False
+        if not mine or ts in (None, 0):
+            raw = bytes(m.get_msgbuf())
+            for other in self.links:
+                if other is not link:
+                    other.outbox.append(raw)
+            self.forwarded += 1
+        return mine
+
     def handle(self, m: mavlink.MAVLink_message, link: UdpLink) -> None:
         """Dispatch one message from a UDP link."""
+        if not self.route(m, link):
+            return
         mid = m.get_msgId()
         if mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
             ok = self.core.position_input(int(m.usec), (m.x, m.y, m.z), int(m.reset_counter))
@@ -336,6 +361,8 @@ class ShimDaemon:
             return cmd.land()
         if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return cmd.rtl(core.status())
+        if c == mavlink.MAV_CMD_DO_REPOSITION:
+            return self.reposition(m)
         if c == mavlink.MAV_CMD_MISSION_START:
             if m.param1 >= 0 and int(m.param1) < len(cmd.mission):
                 cmd.mission_idx = int(m.param1)
@@ -363,6 +390,31 @@ class ShimDaemon:
             link.streams.set_interval(mid, m.param2)
             return Outcome(Result.ACCEPTED)
         return Outcome(Result.UNSUPPORTED, f"Command {c} not supported")
+
+    def reposition(self, m: mavlink.MAVLink_message) -> Outcome:
+        """MAV_CMD_DO_REPOSITION: hold (AUTO.LOITER) at a global position; NaN keeps a
+        coordinate, as PX4 does."""
+        cmd = self.core.commander
+        if not cmd.armed or cmd.landed:
+            return Outcome(Result.TEMPORARILY_REJECTED, "Reposition denied: not flying")
+        if mid_is_long(m):
+            lat, lon, alt = float(m.param5), float(m.param6), float(m.param7)
+        else:
+            lat = m.x * 1e-7 if m.x != 0 else math.nan
+            lon = m.y * 1e-7 if m.y != 0 else math.nan
+            alt = float(m.z)
+        here = self.core.obs.pos_ned_m
+        tgt = self.telemetry.local_of(lat if math.isfinite(lat) else math.nan,
+                                      lon if math.isfinite(lon) else math.nan,
+                                      alt if math.isfinite(alt) else math.nan)
+        if any(math.isfinite(v) and abs(v) > 10_000.0 for v in tgt):
+            return Outcome(Result.DENIED, "Reposition denied: target too far from home")
+        out = cmd.hold((here[0] if math.isnan(tgt[0]) else tgt[0],
+                        here[1] if math.isnan(tgt[1]) else tgt[1],
+                        here[2] if math.isnan(tgt[2]) else tgt[2]))
+        if out.ok and math.isfinite(m.param4):
+            cmd.yaw_sp_rad = math.remainder(math.radians(float(m.param4)), 2 * math.pi)  # deg
+        return out
 
     def request_message(self, msgid: int, link: UdpLink) -> Outcome:
         """MAV_CMD_REQUEST_MESSAGE: send ``msgid`` once on the asking link."""

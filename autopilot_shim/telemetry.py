@@ -176,6 +176,14 @@ class Telemetry:
         lon = lon0 + math.degrees(pos_ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
         return lat, lon, alt0 - pos_ned_m[2]
 
+    def local_of(self, lat_deg: float, lon_deg: float, alt_m: float
+                 ) -> tuple[float, float, float]:
+        """Local NED [m] of a global position (NaN stays NaN)."""
+        lat0, lon0, alt0 = self._home()
+        n = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
+        e = math.radians(lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        return n, e, -(alt_m - alt0)
+
     def local_position_ned(self) -> mavlink.MAVLink_message:
         o = self.core.obs
         p, v = o.pos_ned_m, o.vel_ned_mps

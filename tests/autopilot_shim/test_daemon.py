@@ -252,3 +252,53 @@ def test_mission_upload_download_over_udp_and_plain_mission_request_refused(rig)
     _send(gcs_sock, gcs, mavlink.MAVLink_mission_request_message(1, 1, 0, 0))
     sim.step(t + 3000)
     assert _recv_type(gcs_sock, "MISSION_ACK").type == mavlink.MAV_MISSION_UNSUPPORTED
+
+
+def test_messages_for_the_companion_are_forwarded_not_handled(rig):
+    sim, d, gcs_sock, gcs = rig
+    onboard_peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    onboard_peer.bind(("127.0.0.1", 0))
+    onboard_peer.settimeout(5)
+    onboard_port = d.links[0].sock.getsockname()[1]
+    companion = Encoder(1, 197)
+    # the companion makes itself known on the onboard link
+    onboard_peer.sendto(companion.pack(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)),
+                        ("127.0.0.1", onboard_port))
+    sim.step(1000)
+    # a GCS command for component 197 (the companion) goes through, unanswered here
+    _send(gcs_sock, gcs, mavlink.MAVLink_command_long_message(
+        1, 197, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    sim.step(2000)
+    fwd = _recv_type(onboard_peer, "COMMAND_LONG")
+    assert fwd.target_component == 197 and fwd.get_srcSystem() == 255
+    assert not d.core.commander.armed
+    # the companion's broadcast heartbeat reaches the GCS link (known to the autopilot now)
+    onboard_peer.sendto(companion.pack(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)),
+                        ("127.0.0.1", onboard_port))
+    sim.step(3000)
+    hb = _recv_type(gcs_sock, "HEARTBEAT")
+    while hb.get_srcComponent() != 197:
+        hb = _recv_type(gcs_sock, "HEARTBEAT")
+    assert hb.type == 18
+    assert d.forwarded >= 2
+    onboard_peer.close()
+
+
+def test_global_and_local_positions_convert_both_ways():
+    from autopilot_shim.telemetry import Telemetry
+
+    core = FlightCore(ParamStore())
+    tel = Telemetry(core)
+    n, e, dz = tel.local_of(*tel.global_of((3.0, -2.0, -1.5)))
+    assert (n, e, dz) == pytest.approx((3.0, -2.0, -1.5), abs=1e-6)
+
+
+def test_reposition_is_refused_on_the_ground(rig):
+    sim, d, gcs_sock, gcs = rig
+    _send(gcs_sock, gcs, mavlink.MAVLink_command_int_message(
+        1, 1, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0,
+        float("nan"), 473977000, 85456000, 490.0))
+    sim.step(1000)
+    ack = _recv_type(gcs_sock, "COMMAND_ACK")
+    assert ack.command == mavlink.MAV_CMD_DO_REPOSITION
+    assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
