@@ -89,6 +89,16 @@ class CommanderParams:
 
 
 @dataclass(frozen=True)
+class AttitudeTarget:
+    """SET_ATTITUDE_TARGET: attitude [w, x, y, z] body to NED and collective thrust as a
+    fraction of the maximum, for OFFBOARD attitude control."""
+
+    time_usec: int
+    q_wxyz: tuple[float, float, float, float]
+    thrust_norm: float
+
+
+@dataclass(frozen=True)
 class OffboardSetpoint:
     """SET_POSITION_TARGET_LOCAL_NED, resolved to local NED (NaN: not set)."""
 
@@ -117,6 +127,7 @@ class Commander:
         self._ground_z_m = 0.0
         self.time_usec = 0  # set by the flight core every tick
         self.offboard_sp: OffboardSetpoint | None = None
+        self.attitude_sp: AttitudeTarget | None = None  # newer than offboard_sp: in use
         self._sp_times: list[int] = []
         self._failsafe_hold_s = -1.0  # >= 0 while holding after an offboard loss
         self._rtl_stage = ""
@@ -127,6 +138,22 @@ class Commander:
         self._leg_hold_s = -1.0
 
     # -- offboard ---------------------------------------------------------------------
+    def attitude_input(self, sp: AttitudeTarget) -> None:
+        """An attitude target from the offboard stream (applied only in OFFBOARD mode)."""
+        self.attitude_sp = sp
+        self._sp_times.append(sp.time_usec)
+        if len(self._sp_times) > 10:
+            del self._sp_times[0]
+
+    def attitude_target(self) -> AttitudeTarget | None:
+        """The attitude target to fly now, if OFFBOARD is in attitude mode."""
+        a = self.attitude_sp
+        if a is None or self.main_mode != MainMode.OFFBOARD or self.landed:
+            return None
+        if self.offboard_sp is not None and self.offboard_sp.time_usec > a.time_usec:
+            return None
+        return a
+
     def offboard_input(self, sp: OffboardSetpoint) -> None:
         """A setpoint from the offboard stream (applied only in OFFBOARD mode)."""
         self.offboard_sp = sp
@@ -254,13 +281,19 @@ class Commander:
 
     def _apply_offboard(self, dt_s: float, est: EstimateStatus) -> None:
         sp = self.offboard_sp
-        if sp is None or self.time_usec - sp.time_usec > self.p.offboard_loss_s * 1e6:
+        att = self.attitude_sp
+        last = max(sp.time_usec if sp else -1, att.time_usec if att else -1)
+        if last < 0 or self.time_usec - last > self.p.offboard_loss_s * 1e6:
             self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
             self.pos_cmd_ned_m = tuple(  # type: ignore[assignment]
                 est.pos_ned_m[i] if math.isnan(self.pos_cmd_ned_m[i]) else self.pos_cmd_ned_m[i]
                 for i in range(3))
             self._failsafe_hold_s = 0.0
+            self.attitude_sp = None
             self.events.append("Offboard lost: holding position")
+            return
+        if sp is None or (att is not None and att.time_usec > sp.time_usec):
+            self.pos_cmd_ned_m = est.pos_ned_m  # attitude mode: hold here when it ends
             return
         c = list(self.pos_cmd_ned_m)
         for i in range(3):

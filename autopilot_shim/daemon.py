@@ -27,7 +27,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from autopilot_shim.commander import OffboardSetpoint, Outcome, Result
+from autopilot_shim.commander import AttitudeTarget, OffboardSetpoint, Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
 from autopilot_shim.mission import MissionItem, MissionServer, to_targets
@@ -267,6 +267,13 @@ class ShimDaemon:
             if m.target_system in (0, self.sysid) and m.target_component in (0, self.compid):
                 for out in self.handle_mission(m):
                     self.send(out, link)
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            if m.target_system in (0, self.sysid):
+                at = attitude_target(m, self.time_usec)
+                if at is None:
+                    self.setpoints_rejected += 1
+                else:
+                    self.core.commander.attitude_input(at)
         elif mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             if m.target_system in (0, self.sysid):
                 sp = offboard_setpoint(m, self.time_usec, self.core)
@@ -601,6 +608,19 @@ MISSION_MSGS = {
     mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
     mavlink.MAVLINK_MSG_ID_MISSION_ACK,
 }
+
+
+def attitude_target(m: mavlink.MAVLink_message, now_usec: int) -> AttitudeTarget | None:
+    """SET_ATTITUDE_TARGET with attitude and thrust, or None if unusable (attitude or
+    thrust ignored by its type mask, not a unit quaternion, thrust outside [0, 1])."""
+    mask = int(m.type_mask)
+    if mask & (1 << 7) or mask & (1 << 6):
+        return None  # rate-only or thrust-less targets are not flown here
+    q = tuple(float(v) for v in m.q)
+    n = math.sqrt(sum(v * v for v in q)) if all(math.isfinite(v) for v in q) else math.nan
+    if not (abs(n - 1.0) < 0.01) or not (0.0 <= m.thrust <= 1.0):
+        return None
+    return AttitudeTarget(now_usec, (q[0] / n, q[1] / n, q[2] / n, q[3] / n), float(m.thrust))
 
 
 def offboard_setpoint(m: mavlink.MAVLink_message, now_usec: int, core: FlightCore

@@ -138,6 +138,7 @@ class FlightCore:
         self.mixer = mixer_from_params(params)
         self.commander = Commander(commander_params(params))
         self.n_motors = len(self.mixer.rotors)
+        self._max_thrust_n = max_thrust_n(params)
         self.motors: tuple[float, ...] = (0.0,) * self.n_motors
         self.time_usec = 0
         self.last_ref: RefState | None = None
@@ -232,11 +233,17 @@ class FlightCore:
             return self.motors
         ref = self.ref.update(dt, cmd.pos_cmd_ned_m)
         self.last_ref = ref
-        sp = self.ndi.update(dt, ref, obs.pos_ned_m, obs.vel_ned_mps, cmd.yaw_sp_rad)
-        self.last_thrust_n = sp.thrust_n
-        self.last_q_sp = sp.q_wxyz
-        torque = self.attctl.update(dt, q, sp.q_wxyz, att.rates_frd_rad_s)
-        self.motors = self.mixer.mix(sp.thrust_n, torque)
+        target = cmd.attitude_target()
+        if target is None:
+            sp = self.ndi.update(dt, ref, obs.pos_ned_m, obs.vel_ned_mps, cmd.yaw_sp_rad)
+            q_sp, thrust_n = sp.q_wxyz, sp.thrust_n
+        else:  # OFFBOARD attitude control: SET_ATTITUDE_TARGET straight to the attitude loop
+            self.ref.reset(obs.pos_ned_m, obs.vel_ned_mps)
+            q_sp, thrust_n = target.q_wxyz, target.thrust_norm * self._max_thrust_n
+        self.last_thrust_n = thrust_n
+        self.last_q_sp = q_sp
+        torque = self.attctl.update(dt, q, q_sp, att.rates_frd_rad_s)
+        self.motors = self.mixer.mix(thrust_n, torque)
         cmd.update(dt, self.status(), ref.pos_ned_m)
         if not cmd.armed or not cmd.controller_active:
             self.motors = (0.0,) * self.n_motors

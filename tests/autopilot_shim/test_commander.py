@@ -163,3 +163,47 @@ def test_rtl_climbs_returns_home_and_lands():
 ])
 def test_set_mode_results(main, sub, result):
     assert flying().set_mode(main, sub, est(p=(0, 0, -1.5))).result == result
+
+
+from autopilot_shim.commander import AttitudeTarget  # noqa: E402
+
+
+def test_attitude_targets_fly_offboard_until_a_position_setpoint_is_newer():
+    c = flying()
+    q = (0.9962, 0.0872, 0.0, 0.0)
+    for k in range(3):
+        c.time_usec = 5_000_000 + k * 50_000
+        c.attitude_input(AttitudeTarget(c.time_usec, q, 0.45))
+    assert c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5))).ok
+    c.update(0.001, est(p=(0, 0, -1.5)), (0, 0, -1.5))
+    got = c.attitude_target()
+    assert got is not None and got.q_wxyz == q and got.thrust_norm == 0.45
+    c.time_usec += 50_000
+    c.offboard_input(OffboardSetpoint(c.time_usec, (1.0, 0.0, -1.5), (NAN, NAN, NAN), NAN,
+                                      NAN))
+    assert c.attitude_target() is None  # back to position control
+
+
+def test_flight_core_passes_an_attitude_target_straight_to_the_attitude_loop():
+    from autopilot_shim.flight import FlightCore, SensorInput, max_thrust_n
+    from autopilot_shim.params import ParamStore
+
+    core = FlightCore(ParamStore())
+    t = 0
+    for _ in range(2500):
+        t += 1000
+        core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
+                              True, 0.0, True))
+        if t % 100_000 == 0:
+            core.position_input(t, (0.0, 0.0, -0.1), 0)
+    cmd = core.commander
+    assert cmd.arm(core.status()).ok and cmd.takeoff(core.status()).ok
+    q = (0.9962, 0.0, 0.0872, 0.0)
+    for k in range(3):
+        cmd.attitude_input(AttitudeTarget(t + k, q, 0.5))
+    assert cmd.set_mode(MainMode.OFFBOARD, 0, core.status()).ok
+    t += 1000
+    core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
+                          False, 0.0, False))
+    assert core.last_q_sp == q
+    assert core.last_thrust_n == pytest.approx(0.5 * max_thrust_n(core.params))

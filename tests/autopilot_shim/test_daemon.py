@@ -302,3 +302,18 @@ def test_reposition_is_refused_on_the_ground(rig):
     ack = _recv_type(gcs_sock, "COMMAND_ACK")
     assert ack.command == mavlink.MAV_CMD_DO_REPOSITION
     assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_attitude_targets_that_are_not_unit_quaternions_are_dropped_and_counted(rig):
+    sim, d, gcs_sock, gcs = rig
+    _send(gcs_sock, gcs, mavlink.MAVLink_set_attitude_target_message(
+        0, 1, 1, 0b0000_0111, [2.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5))
+    _send(gcs_sock, gcs, mavlink.MAVLink_set_attitude_target_message(
+        0, 1, 1, 0b0000_0111, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 1.5))
+    _send(gcs_sock, gcs, mavlink.MAVLink_set_attitude_target_message(
+        0, 1, 1, 0b0000_0111, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5))
+    sim.step(1000)
+    sim.step(2000)
+    assert d.setpoints_rejected == 2
+    assert d.core.commander.attitude_sp is not None
+    assert d.core.commander.attitude_sp.thrust_norm == 0.5
