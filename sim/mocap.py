@@ -16,11 +16,12 @@ import math
 import os
 import socket
 import sys
+import time
 from typing import Any
 
 import numpy as np
 
-from sim.mav import Encoder, mavlink
+from sim.mav import Encoder, Parser, mavlink
 
 MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197
 
@@ -42,6 +43,7 @@ class MocapSource:
         self.rng = np.random.default_rng(seed)
         self.enc = Encoder(sysid, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
         self.sent = 0
+        self.sync_seq = 0
 
     def message(self, truth: dict[str, Any]) -> bytes:
         """Packed VISION_POSITION_ESTIMATE for one truth sample."""
@@ -91,14 +93,43 @@ def main(argv: list[str] | None = None) -> int:
              "delay_us": int(round(args.latency * 1e6)), "phase_us": 0, "truth": True,
              "pid": os.getpid()}
     sync.sendall((json.dumps(hello) + "\n").encode())
+    udp.settimeout(0.5)
+    parser = Parser()
     f = sync.makefile("rb")
     for line in f:
         msg = json.loads(line)
         truth = msg.get("truth")
         if truth is not None:
             udp.sendto(src.message(truth), target)
+            if not confirm(udp, target, parser, src):
+                print("mocap: error: the autopilot did not answer within 20 s", file=sys.stderr)
+                return 1
         sync.sendall(b'{"done": true}\n')
     return 0
+
+
+def confirm(udp: socket.socket, target: tuple[str, int], parser: Parser, src: MocapSource,
+            timeout_s: float = 20.0) -> bool:
+    """Make sure the autopilot has taken the estimate before the sim goes on.
+
+    A TIMESYNC request follows the estimate on the same socket; the autopilot handles a
+    link's datagrams in order, so its answer means the estimate is in. Without this the
+    estimate could, on a busy machine, reach the autopilot a step later than the sim's
+    next HIL_SENSOR, and a run would not repeat exactly.
+    """
+    src.sync_seq += 1
+    seq = src.sync_seq
+    udp.sendto(src.enc.pack(mavlink.MAVLink_timesync_message(0, seq)), target)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            data = udp.recv(65536)
+        except TimeoutError:
+            continue
+        for m in parser.feed(data):
+            if m.get_type() == "TIMESYNC" and m.tc1 != 0 and m.ts1 == seq:
+                return True
+    return False
 
 
 if __name__ == "__main__":
