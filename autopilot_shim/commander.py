@@ -162,11 +162,11 @@ class Commander:
             del self._sp_times[0]
 
     def offboard_streaming(self) -> bool:
-        """PX4's rule: OFFBOARD needs a live stream (>= 2 Hz, the last one recent)."""
-        t = self.time_usec
-        loss_us = self.p.offboard_loss_s * 1e6
-        recent = [s for s in self._sp_times if t - s <= 1_000_000]
-        return bool(self._sp_times) and t - self._sp_times[-1] <= loss_us and len(recent) >= 2
+        """PX4's rule: OFFBOARD needs a setpoint newer than COM_OF_LOSS_T (MAVSDK sends one,
+        then switches, then streams)."""
+        if not self._sp_times:
+            return False
+        return self.time_usec - self._sp_times[-1] <= self.p.offboard_loss_s * 1e6
 
     def set_mode(self, main: int, sub: int, est: EstimateStatus) -> Outcome:
         """MAV_CMD_DO_SET_MODE with PX4 main and sub modes."""

@@ -82,3 +82,74 @@ def test_mavsdk_reads_sets_arms_takes_off_and_lands(tmp_path):
     ground = alts[0]
     assert max(alts) - ground == pytest.approx(1.4, abs=0.15)
     assert alts[-1] - ground < 0.05
+
+
+def test_mavsdk_offboard_mission_and_return_to_launch(tmp_path):
+    from mavsdk.plugins.mission.mission import Mission, MissionItem, MissionPlan
+    from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw
+
+    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
+                             "--speed", "1", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()
+    m = re.search(r"onboard/API link: .* sends to (\d+);", line)
+    assert m, line
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{m.group(1)}")
+        system = sdk.first_autopilot(20.0)
+        tel, act = Telemetry(system), Action(system)
+        off, mis = Offboard(system), Mission(system)
+
+        def try_arm():
+            try:
+                act.arm()
+                return True
+            except ActionError:
+                return False
+
+        until(try_arm, 20, "arming")
+        act.set_takeoff_altitude(1.4)
+        act.takeoff()
+        until(lambda: tel.position_velocity_ned().position.down_m < -1.35, 20, "1.4 m")
+        # offboard: stream first, then switch; 2 m north and back
+        off.set_position_ned(PositionNedYaw(0.0, 0.0, -1.5, 0.0))
+        off.start()
+        until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 5, "OFFBOARD")
+        off.set_position_ned(PositionNedYaw(2.0, 0.0, -1.5, 0.0))
+        until(lambda: tel.position_velocity_ned().position.north_m > 1.9, 15, "2 m north")
+        off.set_position_ned(PositionNedYaw(0.0, 0.0, -1.5, 0.0))
+        until(lambda: abs(tel.position_velocity_ned().position.north_m) < 0.1, 15, "back")
+        off.stop()
+        # a four-waypoint mission, downloaded again unchanged, then flown
+        home = tel.home()
+        items = []
+        for n, e in ((1.5, 0.0), (1.5, 1.5), (0.0, 1.5), (0.0, 0.0)):
+            lat = home.latitude_deg + math.degrees(n / 6_371_000.0)
+            lon = home.longitude_deg + math.degrees(
+                e / (6_371_000.0 * math.cos(math.radians(home.latitude_deg))))
+            items.append(MissionItem(latitude_deg=lat, longitude_deg=lon,
+                                     relative_altitude_m=1.4, is_fly_through=False,
+                                     acceptance_radius_m=0.2))
+        mis.upload_mission(MissionPlan(items))
+        back = mis.download_mission().mission_items
+        assert len(back) == 4
+        for a, b in zip(items, back, strict=True):
+            assert b.latitude_deg == pytest.approx(a.latitude_deg, abs=1e-6)
+            assert b.longitude_deg == pytest.approx(a.longitude_deg, abs=1e-6)
+            assert b.relative_altitude_m == pytest.approx(a.relative_altitude_m, abs=0.01)
+        mis.start_mission()
+        until(mis.is_mission_finished, 60, "the mission")
+        act.return_to_launch()
+        until(lambda: not tel.armed(), 60, "return, landing and auto-disarm")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)
+    log = mavutil.mavlink_connection(str(tmp_path / "flight.tlog"))
+    north = []
+    while (msg := log.recv_match(type="HIL_STATE_QUATERNION")) is not None:
+        north.append(msg.lat * 1e-7)
+    lat0 = north[0]
+    north_m = [math.radians(v - lat0) * 6_371_000.0 for v in north]
+    assert max(north_m) == pytest.approx(2.0, abs=0.2)  # the offboard leg, in truth
+    assert abs(north_m[-1]) < 0.3  # back home
