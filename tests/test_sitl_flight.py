@@ -86,3 +86,13 @@ def test_same_seed_gives_identical_figures_and_another_seed_differs(runs):
     assert a["disturbances"] == b["disturbances"]
     assert a["sim_time_s"] == b["sim_time_s"]
     assert a["hover_rms_m"] != c["hover_rms_m"]
+
+
+def test_mavlogdump_reads_the_tlog(runs):
+    (rep, out), _, _ = runs
+    r = subprocess.run([sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types",
+                        "HEARTBEAT,HIL_STATE_QUATERNION", str(out / "flight.tlog")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0
+    assert "HEARTBEAT {type : 2, autopilot : 12" in r.stdout
+    assert "HIL_STATE_QUATERNION" in r.stdout
