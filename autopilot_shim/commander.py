@@ -107,6 +107,13 @@ class OffboardSetpoint:
     vel_ned_mps: Vec3
     yaw_rad: float
     yaw_rate_rad_s: float
+    acc_ned_mps2: Vec3 = (NAN, NAN, NAN)
+
+    @property
+    def acceleration_only(self) -> bool:
+        """Only an acceleration is set (PX4's acceleration type mask)."""
+        return (all(math.isnan(v) for v in self.pos_ned_m + self.vel_ned_mps)
+                and all(math.isfinite(v) for v in self.acc_ned_mps2))
 
 
 class Commander:
@@ -144,6 +151,15 @@ class Commander:
         self._sp_times.append(sp.time_usec)
         if len(self._sp_times) > 10:
             del self._sp_times[0]
+
+    def acceleration_target(self) -> Vec3 | None:
+        """The acceleration to command now [m/s^2 NED], if OFFBOARD is in acceleration mode."""
+        sp = self.offboard_sp
+        if sp is None or self.main_mode != MainMode.OFFBOARD or self.landed:
+            return None
+        if self.attitude_sp is not None and self.attitude_sp.time_usec > sp.time_usec:
+            return None
+        return sp.acc_ned_mps2 if sp.acceleration_only else None
 
     def attitude_target(self) -> AttitudeTarget | None:
         """The attitude target to fly now, if OFFBOARD is in attitude mode."""

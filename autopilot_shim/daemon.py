@@ -630,9 +630,14 @@ def offboard_setpoint(m: mavlink.MAVLink_message, now_usec: int, core: FlightCor
     mask = int(m.type_mask)
     use_pos = [not mask & (1 << i) for i in range(3)]
     use_vel = [not mask & (1 << (3 + i)) for i in range(3)]
+    use_acc = [not mask & (1 << (6 + i)) for i in range(3)]
+    if any(use_acc) and mask & (1 << 9):
+        return None  # force setpoints (bit 9 with the acceleration used) are not flown
     pos = [m.x, m.y, m.z]
     vel = [m.vx, m.vy, m.vz]
-    for use, vals, lim in ((use_pos, pos, SETPOINT_LIMIT_M), (use_vel, vel, 50.0)):
+    acc = [m.afx, m.afy, m.afz]
+    for use, vals, lim in ((use_pos, pos, SETPOINT_LIMIT_M), (use_vel, vel, 50.0),
+                           (use_acc, acc, 30.0)):
         for i in range(3):
             if use[i] and not (math.isfinite(vals[i]) and abs(vals[i]) <= lim):
                 return None
@@ -644,6 +649,7 @@ def offboard_setpoint(m: mavlink.MAVLink_message, now_usec: int, core: FlightCor
     c, s = math.cos(yaw), math.sin(yaw)
     if frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
         vel = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]]
+        acc = [c * acc[0] - s * acc[1], s * acc[0] + c * acc[1], acc[2]]
     if frame in (mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
         here = core.obs.pos_ned_m
         if frame == mavlink.MAV_FRAME_BODY_OFFSET_NED:
@@ -656,7 +662,7 @@ def offboard_setpoint(m: mavlink.MAVLink_message, now_usec: int, core: FlightCor
     yaw_t = float(m.yaw) if use_yaw and math.isfinite(m.yaw) else math.nan
     rate = float(m.yaw_rate) if use_rate and math.isfinite(m.yaw_rate) else math.nan
     return OffboardSetpoint(now_usec, (pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]),
-                            yaw_t, rate)
+                            yaw_t, rate, (acc[0], acc[1], acc[2]))
 
 
 def mid_is_long(m: mavlink.MAVLink_message) -> bool:

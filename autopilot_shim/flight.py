@@ -231,7 +231,12 @@ class FlightCore:
                 cmd.update(dt, self.status(), self.last_ref.pos_ned_m)
             self.motors = (0.0,) * self.n_motors
             return self.motors
-        ref = self.ref.update(dt, cmd.pos_cmd_ned_m)
+        acc_sp = cmd.acceleration_target()
+        if acc_sp is None:
+            ref = self.ref.update(dt, cmd.pos_cmd_ned_m)
+        else:  # OFFBOARD acceleration: the pseudo-control is the setpoint itself (eq. 16)
+            self.ref.reset(obs.pos_ned_m, obs.vel_ned_mps)
+            ref = RefState(obs.pos_ned_m, obs.vel_ned_mps, acc_sp)
         self.last_ref = ref
         target = cmd.attitude_target()
         if target is None:

@@ -207,3 +207,29 @@ def test_flight_core_passes_an_attitude_target_straight_to_the_attitude_loop():
                           False, 0.0, False))
     assert core.last_q_sp == q
     assert core.last_thrust_n == pytest.approx(0.5 * max_thrust_n(core.params))
+
+
+def test_acceleration_setpoints_become_the_pseudo_control():
+    from autopilot_shim.flight import FlightCore, SensorInput
+    from autopilot_shim.params import ParamStore
+
+    core = FlightCore(ParamStore())
+    t = 0
+    for _ in range(2500):
+        t += 1000
+        core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
+                              True, 0.0, True))
+        if t % 100_000 == 0:
+            core.position_input(t, (0.0, 0.0, -0.1), 0)
+    cmd = core.commander
+    assert cmd.arm(core.status()).ok and cmd.takeoff(core.status()).ok
+    a = (0.5, -0.3, 0.0)
+    cmd.offboard_input(OffboardSetpoint(t, (NAN, NAN, NAN), (NAN, NAN, NAN), NAN, NAN, a))
+    assert cmd.set_mode(MainMode.OFFBOARD, 0, core.status()).ok
+    t += 1000
+    core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
+                          False, 0.0, False))
+    assert core.last_ref is not None and core.last_ref.acc_ned_mps2 == a
+    # the thrust tilts toward the commanded horizontal acceleration
+    w, x, y, z = core.last_q_sp
+    assert y < 0 and x < 0  # pitch forward (north) and roll left (west)
