@@ -77,3 +77,56 @@ def test_a_mavlink_gcs_arms_takes_off_reads_a_parameter_and_ctrl_c_stops_all(sit
     assert proc.returncode == 0
     for k in kids:
         assert not k.is_running() or k.status() == psutil.STATUS_ZOMBIE
+
+
+def test_offboard_loss_holds_the_vehicle_in_place(tmp_path):
+    """GIVEN a vehicle flying OFFBOARD from a pymavlink setpoint stream
+    WHEN the stream stops
+    THEN the autopilot says so, switches to AUTO.LOITER and holds where it was."""
+    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
+                             "--speed", "1", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()
+    port = int(re.search(r"GCS link: udp 127\.0\.0\.1:(\d+)", line).group(1))
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                      source_component=190)
+    try:
+        conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+        wait(conn, "HEARTBEAT")
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            if wait(conn, "COMMAND_ACK", lambda m: m.command == 400).result == 0:
+                break
+        conn.mav.command_long_send(1, 1, 22, 0, 0, 0, 0, float("nan"), float("nan"),
+                                   float("nan"), 488.0 + 1.4)
+        wait(conn, "LOCAL_POSITION_NED", lambda m: m.z < -1.35, timeout=30)
+
+        def setpoint(north):
+            conn.mav.set_position_target_local_ned_send(
+                0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+                north, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0, 0)
+
+        setpoint(1.0)
+        conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0,
+                                   mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0,
+                                   0, 0, 0, 0)
+        assert wait(conn, "COMMAND_ACK", lambda m: m.command == 176).result == 0
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:  # stream at 20 Hz while it flies 1 m north
+            setpoint(1.0)
+            conn.recv_match(blocking=True, timeout=0.05)
+        here = wait(conn, "LOCAL_POSITION_NED")
+        assert here.x == pytest.approx(1.0, abs=0.15)
+        # stop streaming: after COM_OF_LOSS_T the vehicle holds in place
+        text = wait(conn, "STATUSTEXT", lambda m: "Offboard lost" in m.text, timeout=10)
+        assert "holding" in text.text
+        hb = wait(conn, "HEARTBEAT", lambda m: (m.custom_mode >> 16) & 0xFF == 4)
+        assert (hb.custom_mode >> 24) & 0xFF == 3  # AUTO.LOITER
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            p = wait(conn, "LOCAL_POSITION_NED")
+            assert p.x == pytest.approx(1.0, abs=0.2) and p.z == pytest.approx(-1.5, abs=0.2)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)
