@@ -49,6 +49,11 @@ def test_mavsdk_reads_sets_arms_takes_off_and_lands(tmp_path):
         until(lambda: tel.flight_mode() == FlightMode.POSCTL, 10, "POSCTL")
         assert not tel.armed()
         until(lambda: tel.landed_state() == LandedState.ON_GROUND, 10, "on the ground")
+        until(lambda: tel.health().is_armable, 20, "armable health")
+        h = tel.health()
+        assert h.is_gyrometer_calibration_ok and h.is_accelerometer_calibration_ok
+        assert h.is_magnetometer_calibration_ok and h.is_local_position_ok
+        assert not h.is_global_position_ok  # no GNSS on this vehicle, as in the paper
         assert par.get_param_float("MPC_REF_W0") == pytest.approx(2.5)
         par.set_param_float("MPC_XY_VEL_P", 5.5)
         assert par.get_param_float("MPC_XY_VEL_P") == pytest.approx(5.5)
