@@ -431,9 +431,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop_on_sigterm(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # docker stop, systemd, kill: stop every child as on Ctrl-C
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``sitl``."""
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # started in the background
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if args.cmd == "run":
         return run(args)
     if args.cmd == "up":

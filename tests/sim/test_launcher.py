@@ -60,3 +60,18 @@ def test_ctrl_c_stops_every_process(tmp_path):
     assert "interrupted" in err
     for k in kids:
         assert not k.is_running() or k.status() == psutil.STATUS_ZOMBIE, k.cmdline()
+
+
+def test_sigterm_stops_every_process_too(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
+                             "--speed", "1", "--out", str(tmp_path / "up")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    line = proc.stderr.readline()
+    assert line.startswith("sitl: up"), line + proc.stderr.read()
+    kids = psutil.Process(proc.pid).children(recursive=True)
+    assert len(kids) == 3
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=30)
+    for k in kids:
+        assert not k.is_running() or k.status() == psutil.STATUS_ZOMBIE, k.cmdline()
