@@ -45,6 +45,7 @@ MAV_MODE_FLAG_GUIDED_ENABLED = 8
 MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
 HIL_MAG_BITS = 0b111 << 6
 HIL_SENSOR_ID_LO = mavlink.MAVLINK_MSG_ID_HIL_SENSOR & 0xFF
+MAX_DATAGRAMS_PER_POLL = 32
 SPIN_BEFORE_BLOCK = 400  # ~0.2 ms of polling for the next HIL_SENSOR, then block
 HIL_BARO_BIT = 1 << 9
 
@@ -198,7 +199,9 @@ class ShimDaemon:
             return
         for fd, _ in ready:
             ln = self._link_by_fd[fd]
-            while True:
+            # A bounded batch per link: a peer that answers every reply at once (a
+            # command ping-pong) must not starve the other link.
+            for _ in range(MAX_DATAGRAMS_PER_POLL):
                 try:
                     data, addr = ln.sock.recvfrom(65536)
                 except BlockingIOError:

@@ -61,6 +61,7 @@ def test_a_mavlink_gcs_arms_takes_off_reads_a_parameter_and_ctrl_c_stops_all(sit
         if ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
             break
         assert ack.result == mavutil.mavlink.MAV_RESULT_DENIED
+        wait(conn, "HEARTBEAT")  # try again at the next heartbeat
     else:
         pytest.fail("never armed")
     conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0,
@@ -98,6 +99,7 @@ def test_offboard_loss_holds_the_vehicle_in_place(tmp_path):
             conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
             if wait(conn, "COMMAND_ACK", lambda m: m.command == 400).result == 0:
                 break
+            wait(conn, "HEARTBEAT")  # refused (still aligning): try again next heartbeat
         conn.mav.command_long_send(1, 1, 22, 0, 0, 0, 0, float("nan"), float("nan"),
                                    float("nan"), 488.0 + 1.4)
         wait(conn, "LOCAL_POSITION_NED", lambda m: m.z < -1.35, timeout=30)
