@@ -184,51 +184,51 @@ def test_attitude_targets_fly_offboard_until_a_position_setpoint_is_newer():
     assert c.attitude_target() is None  # back to position control
 
 
-def test_flight_core_passes_an_attitude_target_straight_to_the_attitude_loop():
-    from autopilot_shim.flight import FlightCore, SensorInput, max_thrust_n
+def still(t_usec, new_mag_baro=False):
+    """One IMU sample of a level vehicle at rest."""
+    from autopilot_shim.flight import SensorInput
+
+    return SensorInput(t_usec, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
+                       new_mag_baro, 0.0, new_mag_baro)
+
+
+def airborne_core():
+    """A flight core aligned on the ground for 2.5 s, armed and taking off; (core, time)."""
+    from autopilot_shim.flight import FlightCore
     from autopilot_shim.params import ParamStore
 
     core = FlightCore(ParamStore())
     t = 0
     for _ in range(2500):
         t += 1000
-        core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
-                              True, 0.0, True))
+        core.tick(still(t, True))
         if t % 100_000 == 0:
             core.position_input(t, (0.0, 0.0, -0.1), 0)
+    assert core.commander.arm(core.status()).ok and core.commander.takeoff(core.status()).ok
+    return core, t
+
+
+def test_flight_core_passes_an_attitude_target_straight_to_the_attitude_loop():
+    from autopilot_shim.flight import max_thrust_n
+
+    core, t = airborne_core()
     cmd = core.commander
-    assert cmd.arm(core.status()).ok and cmd.takeoff(core.status()).ok
     q = (0.9962, 0.0, 0.0872, 0.0)
     for k in range(3):
         cmd.attitude_input(AttitudeTarget(t + k, q, 0.5))
     assert cmd.set_mode(MainMode.OFFBOARD, 0, core.status()).ok
-    t += 1000
-    core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
-                          False, 0.0, False))
+    core.tick(still(t + 1000))
     assert core.last_q_sp == q
     assert core.last_thrust_n == pytest.approx(0.5 * max_thrust_n(core.params))
 
 
 def test_acceleration_setpoints_become_the_pseudo_control():
-    from autopilot_shim.flight import FlightCore, SensorInput
-    from autopilot_shim.params import ParamStore
-
-    core = FlightCore(ParamStore())
-    t = 0
-    for _ in range(2500):
-        t += 1000
-        core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
-                              True, 0.0, True))
-        if t % 100_000 == 0:
-            core.position_input(t, (0.0, 0.0, -0.1), 0)
+    core, t = airborne_core()
     cmd = core.commander
-    assert cmd.arm(core.status()).ok and cmd.takeoff(core.status()).ok
     a = (0.5, -0.3, 0.0)
     cmd.offboard_input(OffboardSetpoint(t, (NAN, NAN, NAN), (NAN, NAN, NAN), NAN, NAN, a))
     assert cmd.set_mode(MainMode.OFFBOARD, 0, core.status()).ok
-    t += 1000
-    core.tick(SensorInput(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0), (0.21, 0.0, 0.43),
-                          False, 0.0, False))
+    core.tick(still(t + 1000))
     assert core.last_ref is not None and core.last_ref.acc_ned_mps2 == a
     # the thrust tilts toward the commanded horizontal acceleration
     w, x, y, z = core.last_q_sp

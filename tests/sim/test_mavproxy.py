@@ -1,6 +1,5 @@
 """MAVProxy, as a PX4 user runs it, connects to the GCS link and shows PX4 mode names."""
 
-import re
 import signal
 import subprocess
 import sys
@@ -9,17 +8,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.sim.sitl_up import start_up
+
 
 def test_mavproxy_connects_and_shows_px4_mode_names(tmp_path):
     # the console script installed beside this interpreter (the project's venv)
     mavproxy = str(Path(sys.executable).with_name("mavproxy.py"))
-    up = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
-                           "--speed", "1", "--out", str(tmp_path / "up")],
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = up.stderr.readline()
-    m = re.search(r"GCS link: udp 127\.0\.0\.1:\d+ sends to (\d+);", line)
-    assert m, line
-    mp = subprocess.Popen([mavproxy, f"--master=udpin:127.0.0.1:{m.group(1)}",
+    up, ports = start_up(tmp_path / "up")
+    mp = subprocess.Popen([mavproxy, f"--master=udpin:127.0.0.1:{ports.gcs_remote}",
                            "--non-interactive", f"--state-basedir={tmp_path}"],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     seen = []

@@ -7,10 +7,7 @@ THEN every step succeeds, and the sim's ground truth in the tlog shows the climb
 """
 
 import math
-import re
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -19,6 +16,8 @@ from mavsdk.plugins.action.action import Action, ActionError
 from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetry
 from pymavlink import mavutil
+
+from tests.sim.sitl_up import start_up
 
 
 def until(cond, timeout_s, what):
@@ -32,17 +31,10 @@ def until(cond, timeout_s, what):
 
 
 def test_mavsdk_reads_sets_arms_takes_off_and_lands(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
-                             "--speed", "1", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stderr.readline()
-    m = re.search(r"onboard/API link: .* sends to (\d+);", line)
-    if not m:
-        proc.kill()
-        pytest.fail(f"sitl up did not come up: {line}")
+    proc, ports = start_up(tmp_path)
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        sdk.add_any_connection(f"udpin://127.0.0.1:{m.group(1)}")
+        sdk.add_any_connection(f"udpin://127.0.0.1:{ports.onboard_remote}")
         system = sdk.first_autopilot(20.0)
         assert system is not None
         tel, act, par = Telemetry(system), Action(system), Param(system)
@@ -93,15 +85,10 @@ def test_mavsdk_offboard_mission_and_return_to_launch(tmp_path):
     from mavsdk.plugins.mission.mission import Mission, MissionItem, MissionPlan
     from mavsdk.plugins.offboard.offboard import Offboard, PositionNedYaw
 
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
-                             "--speed", "1", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stderr.readline()
-    m = re.search(r"onboard/API link: .* sends to (\d+);", line)
-    assert m, line
+    proc, ports = start_up(tmp_path)
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        sdk.add_any_connection(f"udpin://127.0.0.1:{m.group(1)}")
+        sdk.add_any_connection(f"udpin://127.0.0.1:{ports.onboard_remote}")
         system = sdk.first_autopilot(20.0)
         tel, act = Telemetry(system), Action(system)
         off, mis = Offboard(system), Mission(system)

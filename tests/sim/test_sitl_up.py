@@ -6,28 +6,20 @@ THEN the vehicle reports PX4 modes, arms, climbs into the air, answers a paramet
      and Ctrl-C stops every process.
 """
 
-import re
 import signal
-import subprocess
-import sys
 import time
 
 import psutil
 import pytest
 from pymavlink import mavutil
 
+from tests.sim.sitl_up import start_up
+
 
 @pytest.fixture
 def sitl(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
-                             "--speed", "0", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stderr.readline()
-    m = re.search(r"GCS link: udp 127\.0\.0\.1:(\d+)", line)
-    if not m:
-        proc.kill()
-        pytest.fail(f"sitl up did not come up: {line}{proc.stderr.read()}")
-    yield proc, int(m.group(1))
+    proc, ports = start_up(tmp_path, speed=0)
+    yield proc, ports.gcs_bind
     if proc.poll() is None:
         proc.kill()
         proc.wait()
@@ -84,11 +76,8 @@ def test_offboard_loss_holds_the_vehicle_in_place(tmp_path):
     """GIVEN a vehicle flying OFFBOARD from a pymavlink setpoint stream
     WHEN the stream stops
     THEN the autopilot says so, switches to AUTO.LOITER and holds where it was."""
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
-                             "--speed", "1", "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stderr.readline()
-    port = int(re.search(r"GCS link: udp 127\.0\.0\.1:(\d+)", line).group(1))
+    proc, ports = start_up(tmp_path)
+    port = ports.gcs_bind
     conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
                                       source_component=190)
     try:
