@@ -180,8 +180,10 @@ def initialise_two_view(
     count, _, pose, pts, good = scored[0]
     if count < min_points:
         return None
-    if len(scored) > 1 and scored[1][0] > 0.9 * count:
-        # ambiguous: a second decomposition explains (almost) as many points
+    if len(scored) > 1 and scored[1][0] > 0.9 * count and not _same_motion(pose, scored[1][2]):
+        # ambiguous: a second, different decomposition explains (almost) as many points.
+        # (A translation along the plane normal, the paper's climb, makes the two
+        # decompositions of H coincide: that is one answer, not an ambiguity.)
         second_err = -scored[1][1] / max(scored[1][0], 1)
         best_err = -scored[0][1] / max(count, 1)
         if not second_err > 1.5 * best_err:
@@ -216,6 +218,14 @@ def initialise_two_view(
         score_e=score_e,
         parallax_deg=float(np.median(par)),
     )
+
+
+def _same_motion(a: Pose, b: Pose, tol_deg: float = 10.0) -> bool:
+    """True when two unit-translation poses are the same motion within ``tol_deg``."""
+    cos_r = (np.trace(a.rotation.T @ b.rotation) - 1.0) / 2.0
+    rot_deg = np.degrees(np.arccos(np.clip(cos_r, -1.0, 1.0)))
+    cos_t = float(np.dot(a.translation, b.translation))
+    return bool(rot_deg < tol_deg and cos_t > np.cos(np.radians(tol_deg)))
 
 
 def _parallax_deg(points_1: np.ndarray, pose_2_1: Pose) -> np.ndarray:

@@ -67,3 +67,26 @@ def test_midpoint_triangulation_is_exact_without_noise():
     pts, depth = triangulate_bearings(b1, b2, pose)
     np.testing.assert_allclose(pts, x, atol=1e-9)
     assert (depth > 0).all()
+
+
+@pytest.mark.parametrize("climb_m", [-0.4, -0.3, -0.2])
+def test_climb_along_the_optical_axis_initialises(climb_m):
+    # GIVEN a downward camera 2 m over a floor that climbs straight up along its
+    # axis: the paper's initialisation. H's two decompositions coincide for this motion.
+    rng = np.random.default_rng(11)
+    n = 250
+    x = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-2, 2, n), np.full(n, 2.0)])
+    truth = Pose.from_rotvec(np.zeros(3), np.array([0.0, 0.0, -climb_m]))
+    b1 = x / np.linalg.norm(x, axis=1, keepdims=True)
+    p2 = truth.apply(x)
+    b2 = p2 / np.linalg.norm(p2, axis=1, keepdims=True)
+    for b in (b1, b2):
+        b += rng.normal(0, 0.5 / F, b.shape)
+        b /= np.linalg.norm(b, axis=1, keepdims=True)
+    # WHEN the two views are initialised
+    r = initialise_two_view(b1, b2, F)
+    # THEN a map comes out, with the motion along the axis in the map's scale (depth 1)
+    assert r is not None and r.model == "homography"
+    c = r.pose_2_1.centre
+    assert c[2] == pytest.approx(climb_m / 2.0, rel=0.05)
+    assert np.hypot(c[0], c[1]) < 0.12 * abs(c[2])
