@@ -72,6 +72,7 @@ class EstimateStatus:
     pos_ned_m: Vec3
     vel_ned_mps: Vec3
     yaw_rad: float
+    height_ok: bool = False  # a height estimate (baro or vision) without x/y
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ class CommanderParams:
     offboard_land_s: float = 10.0  # after an offboard loss, hold this long, then land
     rtl_alt_m: float = 3.0  # RTL_RETURN_ALT above home
     acceptance_m: float = 0.2  # within this of a target: reached
+    pos_loss_land_s: float = 10.0  # COM_POS_LAND_T: position modes without position: land
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,13 @@ class OffboardSetpoint:
     yaw_rad: float
     yaw_rate_rad_s: float
     acc_ned_mps2: Vec3 = (NAN, NAN, NAN)
+
+    @property
+    def height_only(self) -> bool:
+        """No x/y position, velocity or acceleration: a height (or climb-rate) setpoint that
+        needs only a height estimate; x/y is flown level (as ALTCTL with centred sticks)."""
+        xy = self.pos_ned_m[:2] + self.vel_ned_mps[:2] + self.acc_ned_mps2[:2]
+        return all(math.isnan(v) for v in xy)
 
     @property
     def acceleration_only(self) -> bool:
@@ -143,6 +152,18 @@ class Commander:
         self.mission_idx = 0
         self.reached: list[int] = []  # mission seqs reached, drained by the shell
         self._leg_hold_s = -1.0
+        self._no_pos_s = 0.0
+        self._takeoff_then_altctl = False
+
+    @property
+    def xy_free(self) -> bool:
+        """True when the mode does not control x/y: ALTCTL, or OFFBOARD with a height-only
+        setpoint. The controller then flies level and holds only the height."""
+        if self.main_mode == MainMode.ALTCTL:
+            return True
+        sp = self.offboard_sp
+        return (self.main_mode == MainMode.OFFBOARD and sp is not None and sp.height_only
+                and self.acceleration_target() is None and self.attitude_target() is None)
 
     # -- offboard ---------------------------------------------------------------------
     def attitude_input(self, sp: AttitudeTarget) -> None:
@@ -193,11 +214,19 @@ class Commander:
         if mm == MainMode.OFFBOARD:
             if not self.offboard_streaming():
                 return Outcome(Result.DENIED, "Offboard denied: no setpoint stream")
-            if not est.position_ok:
+            height_only = self.offboard_sp is not None and self.offboard_sp.height_only
+            if not est.position_ok and not (height_only and est.height_ok):
                 return Outcome(Result.DENIED, "Offboard denied: no valid position estimate")
             self.main_mode, self.sub_mode = MainMode.OFFBOARD, 0
             self._failsafe_hold_s = -1.0
             self.events.append("Offboard")
+            return Outcome(Result.ACCEPTED)
+        if mm == MainMode.ALTCTL:
+            if not (est.height_ok or est.position_ok):
+                return Outcome(Result.DENIED, "Altitude mode denied: no height estimate")
+            self.main_mode, self.sub_mode = MainMode.ALTCTL, 0
+            if not self.landed:
+                self.pos_cmd_ned_m = est.pos_ned_m
             return Outcome(Result.ACCEPTED)
         if mm == MainMode.POSCTL:
             self.main_mode, self.sub_mode = MainMode.POSCTL, 0
@@ -331,7 +360,7 @@ class Commander:
             return Outcome(Result.ACCEPTED, "already armed")
         if not est.attitude_ok:
             return Outcome(Result.DENIED, "Arming denied: attitude estimate not converged")
-        if not est.position_ok:
+        if not est.position_ok and not (self.main_mode == MainMode.ALTCTL and est.height_ok):
             return Outcome(Result.DENIED, "Arming denied: no valid position estimate")
         self.armed = True
         self.landed = True
@@ -357,8 +386,9 @@ class Commander:
         """Climb to ``alt_rel_m`` above the arming point (NaN: the take-off parameter)."""
         if not self.armed:
             return Outcome(Result.DENIED, "Takeoff denied: disarmed")
-        if not est.position_ok:
+        if not (est.position_ok or (est.height_ok and self.main_mode == MainMode.ALTCTL)):
             return Outcome(Result.DENIED, "Takeoff denied: no valid position estimate")
+        self._takeoff_then_altctl = not est.position_ok
         alt = self.p.takeoff_alt_m if math.isnan(alt_rel_m) else alt_rel_m
         if not (0.3 <= alt <= 100.0):
             return Outcome(Result.DENIED, f"Takeoff denied: altitude {alt:.1f} m out of range")
@@ -398,6 +428,7 @@ class Commander:
             return
         if self.main_mode == MainMode.OFFBOARD and not self.landed:
             self._apply_offboard(dt_s, est)
+        self._position_failsafe(dt_s, est)
         if self._failsafe_hold_s >= 0.0 and self.sub_mode == AutoSubMode.LOITER:
             self._failsafe_hold_s += dt_s
             if self._failsafe_hold_s >= self.p.offboard_land_s:
@@ -410,8 +441,12 @@ class Commander:
             self._update_mission(dt_s, est)
         if self.sub_mode == AutoSubMode.TAKEOFF and self.main_mode == MainMode.AUTO:
             if abs(est.pos_ned_m[2] - self.pos_cmd_ned_m[2]) < self.p.takeoff_done_m:
-                self.sub_mode = AutoSubMode.LOITER
-                self.events.append("Takeoff complete, holding")
+                if self._takeoff_then_altctl:
+                    self.main_mode, self.sub_mode = MainMode.ALTCTL, 0
+                    self.events.append("Takeoff complete, holding altitude")
+                else:
+                    self.sub_mode = AutoSubMode.LOITER
+                    self.events.append("Takeoff complete, holding")
         elif self.sub_mode == AutoSubMode.LAND and self.main_mode == MainMode.AUTO:
             # Keep the command a fixed distance below the reference: a constant-speed descent
             # through the reference model, which ends when the ground stops the vehicle.
@@ -432,6 +467,25 @@ class Commander:
             self._landed_for_s += dt_s
             if self._landed_for_s >= self.p.disarm_after_land_s:
                 self._disarm("Disarmed after landing")
+
+    def _position_failsafe(self, dt_s: float, est: EstimateStatus) -> None:
+        """A position mode flown without a position estimate (vision lost): the controller
+        already flies level on the height; past COM_POS_LAND_T, land."""
+        needs_xy = not (self.landed or self.xy_free or self.main_mode == MainMode.ALTCTL
+                        or (self.main_mode == MainMode.AUTO and self.sub_mode in (
+                            AutoSubMode.LAND, AutoSubMode.TAKEOFF)))
+        if not needs_xy or est.position_ok:
+            if self._no_pos_s > 0.0 and est.position_ok:
+                self.events.append("Position regained")
+            self._no_pos_s = 0.0
+            return
+        if self._no_pos_s == 0.0:
+            self.events.append("Position lost: level, holding height")
+        self._no_pos_s += dt_s
+        if self.p.pos_loss_land_s > 0 and self._no_pos_s >= self.p.pos_loss_land_s:
+            self._no_pos_s = 0.0
+            self.events.append("Position lost: landing")
+            self.land()
 
     def _update_rtl(self, est: EstimateStatus) -> None:
         acc = self.p.acceptance_m

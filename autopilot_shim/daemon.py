@@ -413,7 +413,7 @@ class ShimDaemon:
             lat = m.x * 1e-7 if m.x != 0 else math.nan
             lon = m.y * 1e-7 if m.y != 0 else math.nan
             alt = float(m.z)
-        here = self.core.obs.pos_ned_m
+        here = self.core.estimate()[0]
         tgt = self.telemetry.local_of(lat if math.isfinite(lat) else math.nan,
                                       lon if math.isfinite(lon) else math.nan,
                                       alt if math.isfinite(alt) else math.nan)
@@ -654,7 +654,7 @@ def offboard_setpoint(m: mavlink.MAVLink_message, now_usec: int, core: FlightCor
         vel = [c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]]
         acc = [c * acc[0] - s * acc[1], s * acc[0] + c * acc[1], acc[2]]
     if frame in (mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
-        here = core.obs.pos_ned_m
+        here = core.estimate()[0]
         if frame == mavlink.MAV_FRAME_BODY_OFFSET_NED:
             pos = [c * pos[0] - s * pos[1], s * pos[0] + c * pos[1], pos[2]]
         pos = [here[i] + pos[i] for i in range(3)]

@@ -22,7 +22,7 @@ from autopilot_shim.attitude_estimator import AttitudeEstimator, MahonyParams
 from autopilot_shim.commander import Commander, CommanderParams, EstimateStatus
 from autopilot_shim.mixer import Mixer, Rotor
 from autopilot_shim.ndi import NdiController, NdiParams
-from autopilot_shim.observer import ObserverParams, PositionObserver
+from autopilot_shim.observer import HeightObserver, ObserverParams, PositionObserver
 from autopilot_shim.params import ParamStore
 from autopilot_shim.quat import quat_yaw, rotate_body_to_world
 from autopilot_shim.reference_model import ReferenceModel, ReferenceModelParams, RefState
@@ -114,7 +114,12 @@ def commander_params(p: ParamStore) -> CommanderParams:
         takeoff_alt_m=p["MIS_TAKEOFF_ALT"], land_speed_mps=p["MPC_LAND_SPEED"],
         disarm_after_land_s=p["COM_DISARM_LAND"], offboard_loss_s=p["COM_OF_LOSS_T"],
         offboard_land_s=p["COM_OF_LAND_T"], rtl_alt_m=p["RTL_RETURN_ALT"],
-        acceptance_m=p["NAV_ACC_RAD"])
+        acceptance_m=p["NAV_ACC_RAD"], pos_loss_land_s=p["COM_POS_LAND_T"])
+
+
+def baro_poles(p: ParamStore) -> tuple[float, float, float]:
+    """Poles of the baro height observer from OBS_BARO_P*."""
+    return (p["OBS_BARO_P1"], p["OBS_BARO_P2"], p["OBS_BARO_P3"])
 
 
 def mixer_from_params(p: ParamStore) -> Mixer:
@@ -132,6 +137,8 @@ class FlightCore:
         self.params = params
         self.att = AttitudeEstimator(mahony_params(params))
         self.obs = PositionObserver(observer_params(params))
+        self.hgt = HeightObserver(baro_poles(params))
+        self._dr_usec = int(params["OBS_DR_TOUT"] * 1e6)
         self.ref = ReferenceModel(reference_params(params))
         self.ndi = NdiController(ndi_params(params))
         self.attctl = AttitudeController(attitude_params(params))
@@ -161,6 +168,8 @@ class FlightCore:
         p = self.params
         self.att.set_params(mahony_params(p))
         self.obs.set_params(observer_params(p))
+        self.hgt.set_poles(baro_poles(p))
+        self._dr_usec = int(p["OBS_DR_TOUT"] * 1e6)
         self.ref.set_params(reference_params(p))
         self.ndi.set_params(ndi_params(p))
         self.attctl.set_params(attitude_params(p))
@@ -170,14 +179,42 @@ class FlightCore:
         self.commander.p = commander_params(p)
         self._acc_tau_s = p["ATT_ACC_COMP_T"]
 
+    @property
+    def vision_ok(self) -> bool:
+        """The observer has a fresh position measurement (not coasting)."""
+        return self.obs.valid and not self.obs.coasting
+
+    @property
+    def xy_ok(self) -> bool:
+        """x/y can be controlled: vision, or IMU dead reckoning for at most OBS_DR_TOUT."""
+        obs = self.obs
+        if not obs.valid:
+            return False
+        if not obs.coasting:
+            return True
+        last = obs.last_measurement_usec
+        return last is not None and self.time_usec - last <= self._dr_usec
+
+    def estimate(self) -> tuple[Vec3, Vec3]:
+        """The position [m] and velocity [m/s] (NED) the controller flies on: the observer's,
+        with the height from the baro observer (plus the vision offset carried over) when
+        there is no fresh vision height."""
+        obs, h = self.obs, self.hgt
+        p, v = obs.pos_ned_m, obs.vel_ned_mps
+        if self.vision_ok or not h.valid:
+            return p, v
+        return (p[0], p[1], h.z_ned_m), (v[0], v[1], h.vz_ned_mps)
+
     def status(self) -> EstimateStatus:
         """Estimator health and state for the commander's checks."""
+        p, v = self.estimate()
         return EstimateStatus(
             attitude_ok=self.att.converged,
-            position_ok=self.obs.valid and not self.obs.coasting,
-            pos_ned_m=self.obs.pos_ned_m,
-            vel_ned_mps=self.obs.vel_ned_mps,
+            position_ok=self.vision_ok,
+            pos_ned_m=p,
+            vel_ned_mps=v,
             yaw_rad=quat_yaw(self.att.q_wxyz),
+            height_ok=self.vision_ok or self.hgt.valid,
         )
 
     def position_input(self, capture_time_usec: int, pos_ned_m: Vec3, reset_counter: int
@@ -193,8 +230,16 @@ class FlightCore:
         self.time_usec = s.time_usec
         self.commander.time_usec = s.time_usec
         self.last_sensor = s
+        hgt = self.hgt
         if s.baro_new:
             self.pressure_alt_m = s.pressure_alt_m
+            if self.commander.landed and not self.commander.controller_active:
+                # on the ground: the height reference follows the barometer's drift
+                if math.isfinite(hgt.ground_alt_m):
+                    hgt.ground_alt_m += 0.02 * (s.pressure_alt_m - hgt.ground_alt_m)
+                else:
+                    hgt.set_ground(s.pressure_alt_m)
+            hgt.add_pressure_alt(s.pressure_alt_m)
         att = self.att
         att.aligning = not self.commander.armed
         att.update(dt, s.gyro_frd_rad_s, s.accel_frd_mps2, s.mag_frd_gauss if s.mag_new else None,
@@ -206,6 +251,9 @@ class FlightCore:
         self.accel_ned_mps2 = a_w
         obs = self.obs
         obs.predict(dt, s.time_usec, a_w)
+        hgt.predict(dt, a_w[2])
+        if obs.valid and not obs.coasting and hgt.valid:
+            hgt.offset_m = obs.pos_ned_m[2] - hgt.baro_z_ned_m
         if self._acc_tau_s > 0.0 and obs.valid and not obs.coasting and self.commander.armed:
             v = obs.vel_ned_mps
             lp = self._v_lp
@@ -221,8 +269,9 @@ class FlightCore:
             self.acc_kin_ned_mps2 = None
         cmd = self.commander
         active = cmd.armed and cmd.controller_active
+        pos, vel = self.estimate()
         if active and not self._was_active:
-            self.ref.reset(obs.pos_ned_m, obs.vel_ned_mps)
+            self.ref.reset(pos, vel)
             self.ndi.reset()
             self.attctl.reset_integrators()
         self._was_active = active
@@ -232,18 +281,30 @@ class FlightCore:
             self.motors = (0.0,) * self.n_motors
             return self.motors
         acc_sp = cmd.acceleration_target()
+        xy_free = cmd.xy_free or not self.xy_ok
+        if xy_free:
+            # No x/y control (ALTCTL, height-only setpoints, no position): level flight on
+            # the height; the x/y reference rides on the vehicle for a jump-free return.
+            if not self.xy_ok:
+                vel = (0.0, 0.0, vel[2])  # no x/y velocity to damp with
+            self.ref.hold_xy(pos, vel)
+            self.ndi.reset_xy()
         if acc_sp is None:
             ref = self.ref.update(dt, cmd.pos_cmd_ned_m)
+            if xy_free:
+                ref = RefState((pos[0], pos[1], ref.pos_ned_m[2]),
+                               (vel[0], vel[1], ref.vel_ned_mps[2]),
+                               (0.0, 0.0, ref.acc_ned_mps2[2]))
         else:  # OFFBOARD acceleration: the pseudo-control is the setpoint itself (eq. 16)
-            self.ref.reset(obs.pos_ned_m, obs.vel_ned_mps)
-            ref = RefState(obs.pos_ned_m, obs.vel_ned_mps, acc_sp)
+            self.ref.reset(pos, vel)
+            ref = RefState(pos, vel, acc_sp)
         self.last_ref = ref
         target = cmd.attitude_target()
         if target is None:
-            sp = self.ndi.update(dt, ref, obs.pos_ned_m, obs.vel_ned_mps, cmd.yaw_sp_rad)
+            sp = self.ndi.update(dt, ref, pos, vel, cmd.yaw_sp_rad)
             q_sp, thrust_n = sp.q_wxyz, sp.thrust_n
         else:  # OFFBOARD attitude control: SET_ATTITUDE_TARGET straight to the attitude loop
-            self.ref.reset(obs.pos_ned_m, obs.vel_ned_mps)
+            self.ref.reset(pos, vel)
             q_sp, thrust_n = target.q_wxyz, target.thrust_norm * self._max_thrust_n
         self.last_thrust_n = thrust_n
         self.last_q_sp = q_sp

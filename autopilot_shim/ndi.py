@@ -151,6 +151,10 @@ class NdiController:
         """Zero the integrators (only used when ki_xy/ki_z > 0)."""
         self._ix = self._iy = self._iz = 0.0
 
+    def reset_xy(self) -> None:
+        """Zero the x/y integrals (while x/y is not controlled)."""
+        self._ix = self._iy = 0.0
+
     @property
     def integral_ned_mps2(self) -> Vec3:
         """Current integral contributions to ``nu`` [m/s^2]."""

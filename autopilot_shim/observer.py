@@ -402,3 +402,80 @@ class PositionObserver:
     def clear(self) -> None:
         """Back to the power-on state: invalid, zero state, empty history, counters kept."""
         self._clear()
+
+
+class HeightObserver:
+    """Baro-aided height observer: one axis of eq. 8 (z of local NED) on the pressure height.
+
+    The fallback height source when there is no vision height (before VSLAM is initialised
+    and while vision is lost): ``predict`` at 1 kHz with the world vertical acceleration
+    (NED, eq. 1), ``add_pressure_alt`` at the barometer's rate with the pressure altitude
+    [m, up]. The measured z is ``-(alt - ground_alt)``; while the vehicle is on the ground
+    ``set_ground`` re-references it so that z = 0 there. No delay compensation: a
+    barometer's latency is a few ms. The poles are slower than the vision observer's because
+    a barometer is noisier (about 10 cm at 50 Hz for an MS5611).
+
+    ``offset_m`` lets the caller carry a vision-referenced height across a vision loss:
+    ``z_ned_m`` = baro height + offset, where the caller keeps the offset equal to
+    (vision z - baro z) while vision is available, so the switch does not jump.
+    """
+
+    def __init__(self, poles_rad_s: Poles = (-1.0, -1.5, -2.0), bias_max_mps2: float = 3.0
+                 ) -> None:
+        self.set_poles(poles_rad_s)
+        self.bias_max_mps2 = bias_max_mps2
+        self.ground_alt_m = math.nan
+        self.offset_m = 0.0
+        self._z = self._v = self._b = 0.0
+        self._y = math.nan
+
+    def set_poles(self, poles_rad_s: Poles) -> None:
+        """Change the error-dynamics poles [rad/s] (state kept)."""
+        self.gains: Gains = gains_from_poles(poles_rad_s)
+
+    @property
+    def valid(self) -> bool:
+        """True once a pressure altitude and a ground reference are known."""
+        return math.isfinite(self._y) and math.isfinite(self.ground_alt_m)
+
+    @property
+    def baro_z_ned_m(self) -> float:
+        """Estimated z from the barometer alone [m, NED, 0 at the ground reference]."""
+        return self._z
+
+    @property
+    def z_ned_m(self) -> float:
+        """Baro z plus the carried offset [m, NED]."""
+        return self._z + self.offset_m
+
+    @property
+    def vz_ned_mps(self) -> float:
+        """Estimated vertical velocity [m/s, NED, down positive]."""
+        return self._v
+
+    def set_ground(self, alt_m: float) -> None:
+        """Reference the height to ``alt_m`` (pressure altitude on the ground) [m]."""
+        self.ground_alt_m = alt_m
+        self._z = self._v = 0.0
+        self._y = 0.0
+        self.offset_m = 0.0
+
+    def add_pressure_alt(self, alt_m: float) -> None:
+        """A barometer sample: pressure altitude [m, up]. Non-finite samples are ignored."""
+        if not math.isfinite(alt_m) or not math.isfinite(self.ground_alt_m):
+            return
+        self._y = -(alt_m - self.ground_alt_m)
+
+    def predict(self, dt_s: float, accel_z_ned_mps2: float) -> None:
+        """One IMU step of eq. 8 on z (the last baro sample held between samples)."""
+        if not self.valid:
+            return
+        l1, l2, l3 = self.gains
+        i = self._y - self._z
+        v = self._v
+        self._z += (v + l1 * i) * dt_s
+        self._y += v * dt_s  # extrapolated hold, as the vision observer's
+        self._v = v + (accel_z_ned_mps2 - self._b + l2 * i) * dt_s
+        b = self._b + l3 * i * dt_s
+        bmax = self.bias_max_mps2
+        self._b = bmax if b > bmax else (-bmax if b < -bmax else b)

@@ -63,6 +63,12 @@ _TABLE: list[Param] = [
     _p("OBS_Z_P1", -2.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 1"),
     _p("OBS_Z_P2", -2.5, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 2"),
     _p("OBS_Z_P3", -3.0, -200.0, -0.05, "rad/s", "Observer z error-dynamics pole 3"),
+    _p("OBS_BARO_P1", -1.0, -50.0, -0.05, "rad/s", "Baro height observer pole 1 (the height "
+       "source without vision)"),
+    _p("OBS_BARO_P2", -1.5, -50.0, -0.05, "rad/s", "Baro height observer pole 2"),
+    _p("OBS_BARO_P3", -2.0, -50.0, -0.05, "rad/s", "Baro height observer pole 3"),
+    _p("OBS_DR_TOUT", 2.0, 0.0, 30.0, "s", "Fly x/y on IMU dead reckoning for at most this "
+       "long after the last position input (then level, holding the height)"),
     _p("OBS_TIMEOUT", 0.5, 0.05, 10.0, "s", "No position input for this long: coast (hold)"),
     _p("OBS_DELAY_COMP", 1, 0, 1, "", "Apply position input at its capture time (1) or on "
        "arrival (0)", True),
@@ -94,6 +100,8 @@ _TABLE: list[Param] = [
        "to hold"),
     _p("COM_OF_LAND_T", 10.0, 0.0, 600.0, "s", "After an offboard loss, hold this long, then "
        "land"),
+    _p("COM_POS_LAND_T", 10.0, 0.0, 600.0, "s", "Flying a position mode without a position "
+       "estimate (vision lost) this long: land (meanwhile level, holding the baro height)"),
     _p("RTL_RETURN_ALT", 3.0, 0.5, 100.0, "m", "Return-to-launch height above home"),
     _p("NAV_ACC_RAD", 0.2, 0.05, 10.0, "m", "Acceptance radius of targets"),
     # Attitude and rate loop

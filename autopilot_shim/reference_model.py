@@ -142,6 +142,18 @@ class ReferenceModel:
         self._split_xy(0.0, 0.0)
         self._state = RefState((px, py, pz), (vx, vy, vz), (0.0, 0.0, 0.0))
 
+    def hold_xy(self, pos_ned_m: Vec3, vel_ned_mps: Vec3) -> None:
+        """Put the x/y reference on the vehicle (position [m], velocity [m/s], NED) and make
+        it the x/y command; z is untouched. Used while x/y is not controlled (no position
+        estimate, ALTCTL), so the reference does not wind up and resumes without a jump."""
+        px, py = float(pos_ned_m[0]), float(pos_ned_m[1])
+        vx, vy = float(vel_ned_mps[0]), float(vel_ned_mps[1])
+        self._px, self._py, self._vx, self._vy = px, py, vx, vy
+        self._cx, self._cy = px, py
+        st = self._state
+        self._state = RefState((px, py, st.pos_ned_m[2]), (vx, vy, st.vel_ned_mps[2]),
+                               (0.0, 0.0, st.acc_ned_mps2[2]))
+
     @property
     def state(self) -> RefState:
         """The last reference (after :meth:`reset`: the reset state, zero acceleration)."""

@@ -185,19 +185,17 @@ class Telemetry:
         return n, e, -(alt_m - alt0)
 
     def local_position_ned(self) -> mavlink.MAVLink_message:
-        o = self.core.obs
-        p, v = o.pos_ned_m, o.vel_ned_mps
+        p, v = self.core.estimate()
         return M.MAVLink_local_position_ned_message(self._ms, p[0], p[1], p[2], v[0], v[1], v[2])
 
     def global_position_int(self) -> mavlink.MAVLink_message:
-        o = self.core.obs
-        lat, lon, alt = self.global_of(o.pos_ned_m)
-        v = o.vel_ned_mps
+        p, v = self.core.estimate()
+        lat, lon, alt = self.global_of(p)
         yaw = quat_to_euler(self.core.att.q_wxyz)[2]
         hdg = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
         return M.MAVLink_global_position_int_message(
             self._ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            int(round(-o.pos_ned_m[2] * 1000)), int(v[0] * 100), int(v[1] * 100),
+            int(round(-p[2] * 1000)), int(v[0] * 100), int(v[1] * 100),
             int(v[2] * 100), hdg)
 
     def home_position(self) -> mavlink.MAVLink_message:
@@ -207,13 +205,13 @@ class Telemetry:
             0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.core.time_usec)
 
     def altitude(self) -> mavlink.MAVLink_message:
-        o = self.core.obs
+        z = self.core.estimate()[0][2]
         _, _, alt0 = self._home()
-        amsl = alt0 - o.pos_ned_m[2]
+        amsl = alt0 - z
         baro = self.core.pressure_alt_m
         return M.MAVLink_altitude_message(
             self.core.time_usec, baro if math.isfinite(baro) else math.nan, amsl,
-            -o.pos_ned_m[2], -o.pos_ned_m[2], -o.pos_ned_m[2], math.nan)
+            -z, -z, -z, math.nan)
 
     def position_target_local_ned(self) -> mavlink.MAVLink_message:
         core = self.core
