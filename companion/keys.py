@@ -340,7 +340,8 @@ def decode_payload(data: bytes) -> Any:
 ZENOH_MODES: tuple[str, ...] = ("peer", "client")
 
 
-def _zerror_text(exc: BaseException) -> str:
+def zenoh_error_text(exc: BaseException) -> str:
+    """A ``zenoh.ZError``'s message on one line, without the Rust source location."""
     text = str(exc)
     m = re.search(r'msg: "(.*?)"', text)
     if m:
@@ -353,7 +354,7 @@ def _insert(cfg: zenoh.Config, path: str, value: Any, what: str) -> None:
     try:
         cfg.insert_json5(path, json.dumps(value))
     except zenoh.ZError as exc:
-        raise ZenohConfigError(f"{what}: {_zerror_text(exc)}") from None
+        raise ZenohConfigError(f"{what}: {zenoh_error_text(exc)}") from None
 
 
 def zenoh_config(mode: str | None = None, listen: Sequence[str] | None = None,
@@ -373,7 +374,7 @@ def zenoh_config(mode: str | None = None, listen: Sequence[str] | None = None,
             cfg = zenoh.Config.from_file(config_file)
         except zenoh.ZError as exc:
             raise ZenohConfigError(
-                f"zenoh config {config_file}: {_zerror_text(exc)}") from None
+                f"zenoh config {config_file}: {zenoh_error_text(exc)}") from None
     else:
         cfg = zenoh.Config()
         mode = mode or "peer"

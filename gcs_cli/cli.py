@@ -17,6 +17,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
+from gcs_cli.dashboard import add_dashboard_parser  # noqa: E402
 from gcs_cli.px4_modes import mode_name  # noqa: E402
 
 LANDED = {0: "unknown", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
@@ -63,7 +64,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="machine-readable output")
     sub = p.add_subparsers(dest="cmd", required=True)
     sub.add_parser("status", help="mode, armed and landed state, position")
+    add_dashboard_parser(sub)
     args = p.parse_args(argv)
+    if getattr(args, "func", None) is not None:  # subcommands that run themselves
+        return int(args.func(args))
     url = args.connect.replace("udpin://", "udpin:").replace("udpout://", "udpout:")
     try:
         st = status(url, args.sysid, args.timeout)
