@@ -1,0 +1,446 @@
+"""``gcs log analyze``: the tolerant tlog reader, the analysis (Table I, disturbances,
+vision, scale EKF), the figures and the command line.
+
+GIVEN tlogs written here with pymavlink (known errors, cut off, corrupted), and a real
+hover_indoor SITL run
+WHEN they are read and analysed
+THEN the hover RMS is the known one (and report.json's to 1 mm on the SITL run), every
+     skipped packet is counted with its reason, and the figures draw the expected series.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_cli.cli import main
+from gcs_cli.log_analysis import WANTED_TYPES, analyze, extract, umeyama_scale
+from gcs_cli.log_cli import analyze_file
+from gcs_cli.plots import (
+    DPI,
+    FIGSIZE_IN,
+    fig_disturbances,
+    fig_hover,
+    fig_reference_step,
+    fig_scale_ekf,
+    write_plots,
+)
+from gcs_cli.tlog import parse_tlog, read_tlog
+from tests.gcs_cli import tlog_fixtures as fx
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def analysis_of(data: bytes, **kw):
+    d = parse_tlog(data, WANTED_TYPES)
+    log = extract(d.records)
+    return d, log, analyze(log, **kw)
+
+
+# -- Table I against the setpoint and against the hover mean ------------------------------
+@pytest.mark.parametrize("amp, freq", [
+    ((0.05, 0.03, 0.01), 0.5),
+    ((0.2, 0.0, 0.02), 0.25),
+    ((0.001, 0.1, 0.0), 1.0),
+])
+def test_sinusoidal_error_about_the_setpoint_gives_amplitude_over_sqrt2(amp, freq):
+    _, log, an = analysis_of(fx.sinusoid_hover(amp, freq).data())
+    assert an.reference == "setpoint" and an.position_source == "estimate"
+    assert an.phase_source == "whole_log" and len(an.phases) == 1
+    assert an.hover_samples == 1000
+    for i, axis in enumerate("xyz"):
+        assert an.hover_rms_m[axis] == pytest.approx(amp[i] / math.sqrt(2), abs=2e-6)
+    assert an.hover_rms_m["xy"] == pytest.approx(
+        math.sqrt((amp[0] ** 2 + amp[1] ** 2) / 4), abs=2e-6)
+    assert an.height_m == pytest.approx(1.5, abs=1e-6)  # no take-off: height above origin
+    assert an.disturbances == []
+
+
+def test_without_setpoint_the_hover_mean_is_the_reference_as_the_paper_outdoors():
+    _, _, an = analysis_of(fx.sinusoid_hover((0.04, 0.02, 0.01), with_setpoint=False).data())
+    assert an.reference == "hover_mean"
+    assert an.hover_rms_m["x"] == pytest.approx(0.04 / math.sqrt(2), abs=2e-6)
+    assert an.hover_rms_m["y"] == pytest.approx(0.02 / math.sqrt(2), abs=2e-6)
+    assert an.phases[0].mean_pos_m == pytest.approx((1.0, 2.0, -1.5), abs=1e-6)
+
+
+def flight(takeoff_at_s=2.0, land_at_s=30.0, end_s=34.0, alt_m=1.4, seed=3,
+           disturbance=None, rate_hz=100.0, noise_m=0.004):
+    """A flight with commands: on the ground, take-off (setpoint step), hover with noise,
+    land. ``disturbance(t_s) -> (3,)`` adds to the position error."""
+    rng = np.random.default_rng(seed)
+    b = fx.TlogBuilder()
+    sp_ground = (0.0, 0.0, 0.0)
+    sp_air = (0.0, 0.0, -alt_m)
+    for k in range(int(end_s)):
+        fx.heartbeat(b, float(k))
+    b.add(takeoff_at_s - 1e-3, fx.mavlink.MAVLink_command_long_message(
+        1, 1, fx.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan, 1.4),
+        sysid=255, compid=190)
+    b.add(takeoff_at_s - 1e-3, fx.mavlink.MAVLink_command_ack_message(
+        fx.mavlink.MAV_CMD_NAV_TAKEOFF, 0))
+    b.add(land_at_s - 1e-3, fx.mavlink.MAVLink_command_long_message(
+        1, 1, fx.mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0), sysid=255, compid=190)
+    b.add(land_at_s - 1e-3, fx.mavlink.MAVLink_command_ack_message(
+        fx.mavlink.MAV_CMD_NAV_LAND, 0))
+    noise = rng.normal(0.0, noise_m, size=(int(end_s * rate_hz), 3))
+    errs = []
+    for k in range(int(end_s * rate_hz)):
+        t = k / rate_hz
+        air = takeoff_at_s <= t < land_at_s
+        sp = sp_air if air else sp_ground
+        climb = min(1.0, (t - takeoff_at_s) / 2.0) if air else 0.0
+        pos = np.array([0.0, 0.0, -alt_m * climb])
+        e = noise[k] if air else np.zeros(3)
+        if disturbance is not None and air:
+            e = e + disturbance(t)
+        errs.append((t, *e))
+        fx.local_position(b, t, pos + e if climb >= 1.0 else pos)
+        if k % int(rate_hz / 10) == 0:
+            fx.position_target(b, t, sp)
+    return b, np.array(errs)
+
+
+def test_hover_window_starts_settle_after_takeoff_and_ends_at_the_land_command():
+    b, errs = flight()
+    _, _, an = analysis_of(b.data(), settle_s=8.0)
+    assert an.phase_source == "commands"
+    (ph,) = an.phases
+    assert ph.began_by == "takeoff"
+    assert ph.start_s == pytest.approx(2.0 + 8.0 - 1e-3, abs=1e-6)
+    assert ph.end_s == pytest.approx(30.0 - 1e-3, abs=1e-6)
+    m = (errs[:, 0] >= ph.start_s) & (errs[:, 0] < ph.end_s)
+    want = np.sqrt(np.mean(errs[m, 1:4] ** 2, axis=0))
+    got = [an.hover_rms_m[a] for a in "xyz"]
+    assert got == pytest.approx(want, abs=1e-6)
+    assert an.height_m == pytest.approx(1.4, abs=1e-3)
+    assert an.takeoffs_s == pytest.approx((2.0 - 1e-3,))
+    assert an.landings_s == pytest.approx((30.0 - 1e-3,))
+
+
+def damped(t0_s: float, axis: int, peak_m: float, omega: float = 2.5, decay: float = 1.2):
+    """e(t) = peak * g(tau) / max g, g = exp(-decay tau) sin(omega tau), tau = t - t0."""
+    tau = np.linspace(0.0, 4.0, 40001)
+    g = np.exp(-decay * tau) * np.sin(omega * tau)
+    scale = peak_m / g.max()
+
+    def e(t: float) -> np.ndarray:
+        out = np.zeros(3)
+        if t >= t0_s:
+            tt = t - t0_s
+            out[axis] = scale * math.exp(-decay * tt) * math.sin(omega * tt)
+        return out
+
+    return e, scale
+
+
+@pytest.mark.parametrize("axis, peak", [(1, 0.4), (0, 0.25), (2, -0.15)])
+def test_disturbance_peak_settling_and_overshoot_follow_report_py(axis, peak):
+    t0 = 15.0
+    e, scale = damped(t0, axis, abs(peak))
+    sign = 1.0 if peak > 0 else -1.0
+    b, _ = flight(land_at_s=40.0, end_s=44.0, disturbance=lambda t: sign * e(t),
+                  noise_m=0.002)
+    _, _, an = analysis_of(b.data(), settle_s=8.0)
+    (d,) = an.disturbances
+    assert d.axis == "xyz"[axis]
+    assert d.t_s == pytest.approx(t0, abs=0.03)
+    assert d.peak_deviation_m == pytest.approx(abs(peak), abs=0.01)
+    # The analytic response on a dense grid, with report.py's definitions.
+    tau = np.linspace(0.0, 10.0, 100001)
+    g = scale * np.exp(-1.2 * tau) * np.sin(2.5 * tau)
+    band = max(0.05, 0.1 * abs(peak))
+    settle = tau[np.nonzero(np.abs(g) > band)[0][-1]]
+    assert d.settle_time_s == pytest.approx(settle, abs=0.05)
+    k = int(np.argmax(g))
+    cross = k + int(np.nonzero(g[k:] <= 0)[0][0])
+    after = (tau >= tau[cross]) & (tau < tau[cross] + 1.5)
+    assert d.overshoot_m == pytest.approx(float(np.max(-g[after])), abs=0.01)
+    # The response is left out of the hover RMS: what stays is the 2 mm noise.
+    assert an.hover_rms_m["xyz"[axis]] == pytest.approx(0.002, rel=0.15)
+
+
+# -- the tolerant reader ------------------------------------------------------------------
+def test_reader_counts_every_packet_of_a_clean_log():
+    b = fx.sinusoid_hover()
+    d = parse_tlog(b.data())
+    assert d.stats.packets_ok == len(b.records)
+    assert d.stats.packets_skipped == 0 and d.stats.bytes_skipped == 0
+    assert d.stats.message_names() == {"LOCAL_POSITION_NED": 1000,
+                                       "POSITION_TARGET_LOCAL_NED": 200}
+
+
+@pytest.mark.parametrize("cut", [1, 5, 9, 20, -1])
+def test_log_cut_off_mid_packet_keeps_the_rest_and_says_what_was_cut(tmp_path, cut):
+    b = fx.sinusoid_hover()
+    data = b.data()
+    off, length = b.record_offsets()[-1]
+    keep = off + (cut if cut > 0 else length - 1)
+    d = parse_tlog(data[:keep])
+    assert d.stats.packets_ok == len(b.records) - 1
+    assert d.stats.skipped_packets["truncated"] == 1
+    assert d.stats.skipped_bytes["truncated"] == keep - off
+    assert d.stats.packets_skipped == 1
+    f = tmp_path / "cut.tlog"
+    f.write_bytes(data[:keep])
+    doc = analyze_file(f)
+    assert doc["read"]["skipped"]["truncated"] == {"packets": 1, "bytes": keep - off}
+    assert doc["hover_rms_m"]["x"] == pytest.approx(0.05 / math.sqrt(2), abs=1e-4)
+
+
+def test_corrupted_log_resyncs_and_counts_each_reason():
+    b = fx.sinusoid_hover()
+    data = bytearray(b.data())
+    recs = b.record_offsets()
+    # 1) a flipped payload byte (bad CRC) in record 10
+    off, length = recs[10]
+    data[off + 8 + 15] ^= 0x5A
+    # 2) a flipped magic byte in record 20: out of sync until record 21
+    off2, length2 = recs[20]
+    data[off2 + 8] = 0x00
+    # 3) a packet of an unknown message id (MAVLink 2, id 0xABCDEF), framed correctly
+    payload = bytes(range(6))
+    unk = (bytes([0xFD, len(payload), 0, 0, 7, 1, 1, 0xEF, 0xCD, 0xAB]) + payload
+           + b"\x12\x34")
+    off3, _ = recs[30]
+    # 4) 37 bytes of junk before record 40 (after the insertion above shifts it)
+    junk = bytes([0xFD, 0x03, 0xFE]) + bytes(34)
+    off4, _ = recs[40]
+    data = (data[:off3] + struct.pack(">Q", fx.BASE_USEC) + unk + data[off3:off4] + junk
+            + data[off4:])
+    d = parse_tlog(bytes(data))
+    s = d.stats
+    assert s.skipped_packets == {"bad_crc": 1, "garbage": 2, "unknown_msgid": 1,
+                                 "truncated": 0}
+    assert s.skipped_bytes["bad_crc"] == length
+    assert s.skipped_bytes["unknown_msgid"] == 8 + len(unk)
+    assert s.skipped_bytes["garbage"] == length2 + len(junk)
+    assert s.packets_ok == len(b.records) - 2
+    assert "1 bad crc" in s.summary() and "2 garbage" in s.summary()
+
+
+def test_reader_survives_random_garbage_between_good_records():
+    rng = np.random.default_rng(11)
+    b = fx.sinusoid_hover(duration_s=4.0)
+    data = bytearray()
+    recs = b.record_offsets()
+    raw = b.data()
+    inserted = 0
+    for i, (off, length) in enumerate(recs):
+        if i % 17 == 5:
+            junk = rng.integers(0, 256, size=int(rng.integers(1, 60)), dtype=np.uint8).tobytes()
+            data += junk
+            inserted += 1
+        data += raw[off:off + length]
+    d = parse_tlog(bytes(data))
+    assert d.stats.packets_ok == len(recs)
+    # One skip per run of junk (garbage, or bad CRC when the junk happens to hold a magic).
+    assert d.stats.packets_skipped == inserted
+    assert d.stats.bytes_skipped == len(data) - len(raw)
+
+
+# -- vision and the scale EKF -------------------------------------------------------------
+def vision_ekf_log(true_scale=2.2, est_scale=2.0, delay_s=0.05):
+    """A 1 m circle with truth (HIL_STATE_QUATERNION), vision at 10 Hz with a gap, a reset
+    and a tracking loss, and the scale EKF's NAMED_VALUE_FLOATs."""
+    b = fx.TlogBuilder()
+    fx.home_position(b, 0.0)
+    for k in range(30):
+        fx.heartbeat(b, float(k))
+    r, w = 1.0, 2 * math.pi / 10.0
+    ts = np.arange(0.0, 30.0, 0.01)
+    ned = np.stack([r * np.cos(w * ts), r * np.sin(w * ts), -1.5 - 0.3 * np.sin(0.5 * w * ts)],
+                   axis=1)
+    vel = np.gradient(ned, ts, axis=0)
+    lat, lon, alt = fx.ned_to_geodetic(ned)
+    for i, t in enumerate(ts):
+        fx.hil_state(b, float(t), lat[i], lon[i], alt[i], vel[i])
+        if i % 10 == 0:
+            fx.local_position(b, float(t), ned[i], vel[i])
+            fx.position_target(b, float(t), ned[i])
+    reset = 0
+    for k in range(1, 300):
+        t = k * 0.1
+        if 121 <= k <= 129:
+            continue  # a 1 s gap after t = 12 s
+        if k >= 150:
+            reset = 1
+        stamp = t - delay_s
+        i = int(round(stamp / 0.01))
+        fx.vision_estimate(b, t, stamp, ned[i] * true_scale / est_scale, reset)
+    for k in range(120):
+        t = 0.25 * k
+        if t < 2.0:
+            continue
+        fx.named_value(b, t, "EKF_CONV", 1.0 if t >= 3.25 else 0.0)
+        fx.named_value(b, t, "EKF_SCALE", est_scale)
+        fx.named_value(b, t, "EKF_SVAR", 1e-4)
+        fx.named_value(b, t, "EKF_BIAS", 0.1 + 0.001 * t)
+        fx.named_value(b, t, "EKF_HGT", 1.5)
+        fx.named_value(b, t, "VS_STATE", 3.0 if 20.0 <= t < 21.0 else 2.0)
+    return b, ned, ts
+
+
+def test_truth_from_hil_state_quaternion_is_the_local_frame_to_millimetres():
+    b, ned, ts = vision_ekf_log()
+    _, log, _ = analysis_of(b.data())
+    assert log.truth_origin == "HOME_POSITION"
+    assert np.allclose(log.truth.t_s, ts)
+    err = log.truth.v - ned
+    assert np.abs(err[:, 2]).max() < 1e-3  # alt in mm
+    assert np.sqrt(np.mean(err[:, :2] ** 2)) < 1e-3  # 11 mm steps fused with velocity
+
+
+def test_vision_rate_gaps_delay_resets_and_tracking_losses():
+    b, _, _ = vision_ekf_log(delay_s=0.05)
+    _, _, an = analysis_of(b.data())
+    v = an.vision
+    assert v["rate_hz"] == pytest.approx(10.0, rel=0.05)
+    assert v["period_s"] == pytest.approx(0.1, abs=1e-6)
+    assert v["gaps"]["count"] == 1
+    assert v["gaps"]["longest_s"] == pytest.approx(1.0, abs=1e-6)
+    assert v["delay_ms"]["median"] == pytest.approx(50.0, abs=1e-3)
+    assert v["resets"]["count"] == 1 and v["resets"]["t_s"] == pytest.approx([15.0])
+    assert v["tracking"]["losses"] == 1
+    assert v["tracking"]["lost_time_s"] == pytest.approx(1.0)
+
+
+def test_scale_ekf_convergence_final_values_and_true_scale():
+    b, _, _ = vision_ekf_log(true_scale=2.2, est_scale=2.0)
+    _, _, an = analysis_of(b.data())
+    e = an.ekf
+    assert e["present"]
+    assert e["time_to_converge_s"] == pytest.approx(1.25)
+    assert e["final"]["scale"] == pytest.approx(2.0)
+    assert e["final"]["bias_m"] == pytest.approx(0.1 + 0.001 * 29.75, abs=1e-6)
+    assert e["true_scale"] == pytest.approx(2.2, rel=5e-3)
+    assert e["scale_error_pct"] == pytest.approx(100 * (2.0 / 2.2 - 1), abs=0.5)
+
+
+def test_umeyama_scale_recovers_a_rotated_scaled_copy():
+    rng = np.random.default_rng(2)
+    src = rng.normal(size=(200, 3))
+    c, s = math.cos(0.7), math.sin(0.7)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    dst = 3.5 * src @ rot.T + np.array([1.0, -2.0, 0.5])
+    assert umeyama_scale(src, dst) == pytest.approx(3.5)
+
+
+# -- figures ------------------------------------------------------------------------------
+def png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", head[16:24])
+
+
+def labels(fig) -> set[str]:
+    return {ln.get_label() for ax in fig.axes for ln in ax.get_lines()}
+
+
+def test_figures_draw_the_expected_series(tmp_path):
+    b, _ = flight(disturbance=damped(15.0, 1, 0.3)[0])
+    _, log, an = analysis_of(b.data())
+    hov = fig_hover(log, an)
+    assert {"position (estimate)", "setpoint"} <= labels(hov)
+    assert any(lbl.startswith("x: RMS") for lbl in labels(hov))
+    xy = hov.axes[0].get_lines()[0]
+    assert len(xy.get_xdata()) == an.hover_samples
+    dist = fig_disturbances(log, an)
+    assert len(dist.axes) == 1 and {"x", "y", "z"} <= labels(dist)
+    step = fig_reference_step(log, an)
+    assert {"command", "position (estimate)"} <= labels(step)
+    assert fig_scale_ekf(log, an) is None  # no EKF in this log
+    eb, _, _ = vision_ekf_log()
+    _, elog, ean = analysis_of(eb.data())
+    ekf = fig_scale_ekf(elog, ean)
+    assert {"filter height [m]", "VSLAM height [map units]", "estimated scale",
+            "pressure bias [m]", "converged"} <= labels(ekf)
+    assert any(lbl.startswith("true scale") for lbl in labels(ekf))
+    paths = write_plots(log, an, tmp_path / "figs")
+    assert [p.name for p in paths] == ["hover.png", "height.png", "disturbances.png",
+                                       "reference_step.png"]
+    want = (int(FIGSIZE_IN[0] * DPI), int(FIGSIZE_IN[1] * DPI))
+    for p in paths:
+        assert p.stat().st_size > 10_000
+        assert png_size(p) == want
+
+
+# -- the command line ---------------------------------------------------------------------
+def test_cli_json_output(tmp_path, capsys):
+    f = fx.sinusoid_hover().write(tmp_path / "hover.tlog")
+    assert main(["log", "analyze", str(f), "--json", "--plots", str(tmp_path / "p")]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["reference"] == "setpoint" and doc["position_source"] == "estimate"
+    assert doc["table_i"]["hover_rms_m"]["x"] == pytest.approx(0.05 / math.sqrt(2), abs=2e-6)
+    assert doc["read"]["packets_ok"] == 1200 and doc["read"]["packets_skipped"] == 0
+    assert doc["plots"] and all(Path(p).is_file() for p in doc["plots"])
+
+
+def test_cli_human_output_shows_table_i(tmp_path, capsys):
+    f = fx.sinusoid_hover().write(tmp_path / "hover.tlog")
+    assert main(["log", "analyze", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "Table I" in out and "0.035" in out and "setpoint" in out
+
+
+@pytest.mark.parametrize("make, msg", [
+    (lambda d: d / "missing.tlog", "no such file"),
+    (lambda d: d, "is a directory"),
+    (lambda d: (d / "junk.tlog", (d / "junk.tlog").write_bytes(bytes(range(256)) * 4))[0],
+     "no MAVLink packets found"),
+])
+def test_cli_user_errors_are_one_line(tmp_path, capsys, make, msg):
+    assert main(["log", "analyze", str(make(tmp_path))]) == 1
+    err = capsys.readouterr().err
+    assert msg in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_cli_asking_for_truth_that_is_not_logged_is_one_line(tmp_path, capsys):
+    f = fx.sinusoid_hover().write(tmp_path / "hover.tlog")
+    assert main(["log", "analyze", str(f), "--position", "truth"]) == 1
+    err = capsys.readouterr().err
+    assert "no ground truth" in err and err.count("\n") == 1
+
+
+# -- the real thing: a hover_indoor SITL run ----------------------------------------------
+@pytest.fixture(scope="session")
+def hover_indoor_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("la_hover") / "run"
+    r = subprocess.run([sys.executable, "-m", "sim.launcher", "run", "--scenario",
+                        str(REPO / "scenarios" / "hover_indoor.json"), "--vision", "mocap",
+                        "--speed", "0", "--isolated", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "report.json").read_text()), out
+
+
+def test_hover_indoor_rms_matches_report_json_to_1mm(hover_indoor_run, tmp_path):
+    rep, out = hover_indoor_run
+    doc = analyze_file(out / "flight.tlog", tmp_path / "figs")
+    assert doc["position_source"] == "truth" and doc["reference"] == "setpoint"
+    assert doc["read"]["packets_skipped"] == 0
+    for axis in ("x", "y", "z", "xy"):
+        assert doc["hover_rms_m"][axis] == pytest.approx(rep["hover_rms_m"][axis], abs=1e-3)
+    ((a, b),) = doc["table_i"]["hover_phase_s"]
+    assert (a, b) == pytest.approx(tuple(rep["hover_phase_s"]), abs=0.01)
+    assert doc["table_i"]["height_m"] == pytest.approx(1.4, abs=0.05)
+    assert doc["disturbances"] == []
+    assert doc["vision"]["rate_hz"] > 5.0
+    assert {Path(p).name for p in doc["plots"]} >= {"hover.png", "height.png",
+                                                     "reference_step.png"}
+
+
+def test_hover_indoor_tlog_read_by_the_cli(hover_indoor_run, capsys):
+    rep, out = hover_indoor_run
+    assert main(["log", "analyze", str(out / "flight.tlog"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["hover_rms_m"]["xy"] == pytest.approx(rep["hover_rms_m"]["xy"], abs=1e-3)
+    assert doc["takeoffs_s"] and doc["landings_s"] and doc["touchdowns_s"]
+    assert read_tlog(out / "flight.tlog").stats.packets_ok == doc["read"]["packets_ok"]
