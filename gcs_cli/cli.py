@@ -18,6 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from gcs_cli.dashboard import add_dashboard_parser  # noqa: E402
+from gcs_cli.log_cli import add_log_parser  # noqa: E402
 from gcs_cli.px4_modes import mode_name  # noqa: E402
 
 LANDED = {0: "unknown", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
@@ -65,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     sub.add_parser("status", help="mode, armed and landed state, position")
     add_dashboard_parser(sub)
+    add_log_parser(sub)
     args = p.parse_args(argv)
     if getattr(args, "func", None) is not None:  # subcommands that run themselves
         return int(args.func(args))
