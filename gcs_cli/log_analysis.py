@@ -516,51 +516,62 @@ def _accepted(e: Event) -> bool:
 def _airborne(log: FlightLog, pos: Series | None) -> tuple[str, list[tuple[float, float]],
                                                           list[float], list[float],
                                                           list[float]]:
-    """Airborne intervals [s] and where they came from; take-off, land, touchdown times."""
+    """Airborne intervals [s] and where they came from; take-off, land, touchdown times.
+
+    Sources, first found wins: accepted take-off/land/RTL commands; EXTENDED_SYS_STATE's
+    landed state; the height rising 0.3 m above its lowest; else the whole log.
+    """
     t0, t1 = log.t_begin_s, log.t_end_s + 1e-6  # the last sample is inside
     cmds = [e for e in log.events if e.kind == "command" and _accepted(e)]
     tk = [e.t_s for e in cmds if e.value == CMD_TAKEOFF]
     ld = [e.t_s for e in cmds if e.value in (CMD_LAND, CMD_RTL)]
-    ls = [e for e in log.events if e.kind == "landed_state"]
+    ls = [e for e in log.events if e.kind == "landed_state" and e.value != 0]
+    flying = (LANDED_TAKEOFF, LANDED_IN_AIR, LANDED_LANDING)
     touch = [e.t_s for i, e in enumerate(ls) if e.value == LANDED_ON_GROUND and i > 0]
-    src = "commands"
-    if not tk and ls:
+    starts_in_air = False
+    if tk or ld:
+        src = "commands"
+        starts_in_air = bool(ld) and (not tk or min(ld) < min(tk))
+    elif ls:
         src = "landed_state"
-        prev = None
+        prev: int | None = None
         for e in ls:
-            if e.value in (LANDED_TAKEOFF, LANDED_IN_AIR) and prev == LANDED_ON_GROUND:
-                tk.append(e.t_s)
-            prev = e.value
-    if not ld and ls:
-        prev = None
-        for e in ls:
-            if e.value == LANDED_LANDING or (e.value == LANDED_ON_GROUND
-                                             and prev == LANDED_IN_AIR):
+            if e.value in (LANDED_TAKEOFF, LANDED_IN_AIR) and prev in (None, LANDED_ON_GROUND):
+                if prev is None:
+                    starts_in_air = True
+                else:
+                    tk.append(e.t_s)
+            elif e.value == LANDED_LANDING and prev != LANDED_LANDING:
+                if prev is None:
+                    starts_in_air = True
+                ld.append(e.t_s)
+            elif e.value == LANDED_ON_GROUND and prev in (LANDED_TAKEOFF, LANDED_IN_AIR):
                 ld.append(e.t_s)
             prev = e.value
-    if not tk and not ld and pos is not None and len(pos) > 10:
+        starts_in_air = starts_in_air or ls[0].value in flying
+    elif pos is not None and len(pos) > 10:
         h = -pos.v[:, 2]
-        ground = float(np.percentile(h, 2))
-        up = h > ground + 0.3
+        up = h > float(np.percentile(h, 2)) + 0.3
         if up.any() and not up.all():
             src = "height"
             edges = np.diff(up.astype(int))
-            tk = [float(pos.t_s[i]) for i in np.nonzero(edges == 1)[0]]
+            tk = [float(pos.t_s[i + 1]) for i in np.nonzero(edges == 1)[0]]
             ld = [float(pos.t_s[i + 1]) for i in np.nonzero(edges == -1)[0]]
-            if up[0]:
-                tk = [t0, *tk]
-    intervals: list[tuple[float, float]] = []
-    if tk or ld:
-        starts = sorted(tk)
-        if ld and (not starts or min(ld) < starts[0]):
-            starts = [t0, *starts]  # the log starts in the air
-        for i, a in enumerate(starts):
-            nxt = starts[i + 1] if i + 1 < len(starts) else math.inf
-            b = min([x for x in ld if a < x <= nxt] or [min(nxt, t1)])
-            intervals.append((a, b))
+            starts_in_air = bool(up[0])
+        else:
+            src = "whole_log"
     else:
         src = "whole_log"
-        intervals = [(t0, t1)]
+    if src == "whole_log":
+        return src, [(t0, t1)], [], [], sorted(touch)
+    starts = sorted(tk)
+    if starts_in_air:
+        starts = [t0, *starts]
+    intervals: list[tuple[float, float]] = []
+    for i, a in enumerate(starts):
+        nxt = starts[i + 1] if i + 1 < len(starts) else t1
+        ends = [x for x in ld if a < x <= nxt]
+        intervals.append((a, min(ends) if ends else nxt))
     return src, intervals, sorted(tk), sorted(ld), sorted(touch)
 
 
@@ -912,11 +923,13 @@ def analyze(log: FlightLog, settle_s: float = DEFAULT_SETTLE_S, reference: str =
     hover = {ax: _rms(e[:, i]) for i, ax in enumerate(AXES)}
     hover["xy"] = _rms(np.concatenate([e[:, 0], e[:, 1]]))
     height = float(ground_z - np.mean(pos.v[mask_all, 2])) if mask_all.any() else float("nan")
-    if not windows:
+    if not windows and air:
         notes.append("no hover phase found (constant setpoint for settle_s + "
                      f"{MIN_HOVER_S:.0f} s while airborne)")
     if src == "whole_log":
         notes.append("no take-off or landing in the log: the whole log is taken as airborne")
+    elif not air:
+        notes.append(f"the vehicle never left the ground (from {src.replace('_', ' ')})")
     return Analysis(
         position_source=pos_src, reference=ref, settle_s=settle_s, phase_source=src,
         takeoffs_s=tuple(tk), landings_s=tuple(ld), touchdowns_s=tuple(touch),

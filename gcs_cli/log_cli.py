@@ -47,15 +47,18 @@ def add_log_parser(subparsers: Any) -> None:
     a.set_defaults(func=run_log_analyze)
 
 
-def _read(path: Path, show_progress: bool) -> TlogData:
+def _read(path: Path, show_progress: bool, force: bool = False) -> TlogData:
+    """Read the tlog, with a rich progress bar on stderr if ``show_progress`` (drawn even
+    when stderr is not a terminal if ``force``)."""
     if not show_progress:
         return read_tlog(path, WANTED_TYPES)
     from rich.console import Console
     from rich.progress import BarColumn, DownloadColumn, Progress, TimeRemainingColumn
 
     with Progress("[progress.description]{task.description}", BarColumn(), DownloadColumn(),
-                  TimeRemainingColumn(), console=Console(stderr=True),
-                  transient=True) as bar:
+                  TimeRemainingColumn(),
+                  console=Console(stderr=True, force_terminal=True if force else None),
+                  transient=not force) as bar:
         task = bar.add_task(f"reading {path.name}", total=None)
 
         def cb(done: int, total: int) -> None:
@@ -66,13 +69,14 @@ def _read(path: Path, show_progress: bool) -> TlogData:
 
 def analyze_file(path: str | Path, plots_dir: str | Path | None = None,
                  settle_s: float = DEFAULT_SETTLE_S, reference: str = "auto",
-                 position: str = "auto", progress: bool = False) -> dict[str, Any]:
+                 position: str = "auto", progress: bool = False,
+                 force_progress: bool = False) -> dict[str, Any]:
     """Read, analyse and (optionally) plot one tlog; the JSON document of the command.
 
     Raises :class:`TlogError` (unreadable, no MAVLink) or ValueError (impossible option).
     """
     p = Path(path)
-    data = _read(p, progress)
+    data = _read(p, progress or force_progress, force_progress)
     if not data.records:
         raise TlogError(f"{p}: no MAVLink packets found ({data.stats.summary()})")
     log = extract(data.records)
@@ -96,15 +100,14 @@ def analyze_file(path: str | Path, plots_dir: str | Path | None = None,
 
 def run_log_analyze(args: argparse.Namespace) -> int:
     """``gcs log analyze``: print the analysis; 1 on a user error."""
-    show = bool(args.progress)
+    show = False
     try:
-        if not show and sys.stderr.isatty():
-            show = Path(args.file).stat().st_size >= PROGRESS_MIN_BYTES
+        show = sys.stderr.isatty() and Path(args.file).stat().st_size >= PROGRESS_MIN_BYTES
     except OSError:
         pass
     try:
         doc = analyze_file(args.file, args.plots, args.settle, args.reference, args.position,
-                           show)
+                           show, force_progress=bool(args.progress))
     except TlogError as exc:
         print(f"gcs: {exc}", file=sys.stderr)
         return 1

@@ -177,6 +177,19 @@ def test_reader_counts_every_packet_of_a_clean_log():
                                        "POSITION_TARGET_LOCAL_NED": 200}
 
 
+def test_reader_agrees_with_pymavlink_on_a_clean_log(tmp_path):
+    from pymavlink import mavutil
+
+    f = fx.sinusoid_hover(duration_s=5.0).write(tmp_path / "clean.tlog")
+    ours = [(r.time_usec, r.msg.get_msgbuf()) for r in read_tlog(f).records]
+    mlog = mavutil.mavlink_connection(str(f), dialect="common")
+    theirs = []
+    while (m := mlog.recv_match()) is not None:
+        theirs.append((int(round(m._timestamp * 1e6)), bytes(m.get_msgbuf())))
+    assert [bytes(b) for _, b in ours] == [b for _, b in theirs]
+    assert [t for t, _ in ours] == pytest.approx([t for t, _ in theirs], abs=1)
+
+
 @pytest.mark.parametrize("cut", [1, 5, 9, 20, -1])
 def test_log_cut_off_mid_packet_keeps_the_rest_and_says_what_was_cut(tmp_path, cut):
     b = fx.sinusoid_hover()
@@ -381,6 +394,14 @@ def test_cli_json_output(tmp_path, capsys):
     assert doc["table_i"]["hover_rms_m"]["x"] == pytest.approx(0.05 / math.sqrt(2), abs=2e-6)
     assert doc["read"]["packets_ok"] == 1200 and doc["read"]["packets_skipped"] == 0
     assert doc["plots"] and all(Path(p).is_file() for p in doc["plots"])
+
+
+def test_cli_progress_bar_when_asked_for(tmp_path, capsys):
+    f = fx.sinusoid_hover().write(tmp_path / "hover.tlog")
+    assert main(["log", "analyze", str(f), "--json", "--progress"]) == 0
+    out, err = capsys.readouterr()
+    assert "reading hover.tlog" in err
+    assert json.loads(out)["hover_samples"] == 1000
 
 
 def test_cli_human_output_shows_table_i(tmp_path, capsys):
