@@ -75,6 +75,8 @@ LANDED_ON_GROUND = M.MAV_LANDED_STATE_ON_GROUND
 LANDED_IN_AIR = M.MAV_LANDED_STATE_IN_AIR
 LANDED_TAKEOFF = M.MAV_LANDED_STATE_TAKEOFF
 LANDED_LANDING = M.MAV_LANDED_STATE_LANDING
+PX4_MAIN_AUTO, PX4_SUB_RTL, PX4_SUB_LAND = 4, 5, 6
+APM_COPTER_RTL, APM_COPTER_LAND, APM_COPTER_SMART_RTL = 6, 9, 21
 
 
 # -- data ---------------------------------------------------------------------------------
@@ -360,6 +362,16 @@ def _vehicle(records: list[TlogRecord]) -> tuple[int, int]:
     return max(votes.items(), key=lambda kv: kv[1])[0]
 
 
+def _landing_mode(autopilot: int, custom_mode: int) -> bool:
+    """PX4 AUTO.LAND / AUTO.RTL, ArduPilot copter LAND / RTL / SMART_RTL."""
+    if autopilot == M.MAV_AUTOPILOT_PX4:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        return main == PX4_MAIN_AUTO and sub in (PX4_SUB_LAND, PX4_SUB_RTL)
+    if autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return custom_mode in (APM_COPTER_RTL, APM_COPTER_LAND, APM_COPTER_SMART_RTL)
+    return False
+
+
 def extract(records: Iterable[TlogRecord]) -> FlightLog:
     """Pick the vehicle (the autopilot's HEARTBEAT) and build its series on its boot clock."""
     recs = list(records)
@@ -436,7 +448,9 @@ def extract(records: Iterable[TlogRecord]) -> FlightLog:
                 last_landed = int(m.landed_state)
         elif t == "HEARTBEAT" and own:
             if m.custom_mode != last_mode:
-                events.append(Event(arr_s, "mode", int(m.custom_mode)))
+                events.append(Event(arr_s, "mode", int(m.custom_mode),
+                                    text="land" if _landing_mode(m.autopilot, m.custom_mode)
+                                    else ""))
                 last_mode = int(m.custom_mode)
         elif t == "STATUSTEXT" and own:
             txt = m.text.rstrip("\x00") if isinstance(m.text, str) else str(m.text)
@@ -475,9 +489,11 @@ def extract(records: Iterable[TlogRecord]) -> FlightLog:
         fused = _fuse_position(t_h, ned[:, :2], vel[:, :2], TRUTH_FUSION_WINDOW_S)
         # Keep the fusion only where the velocity explains the position (a log whose
         # velocity fields are empty would otherwise be smoothed into a wrong trajectory).
+        # Quantisation alone leaves an RMS difference of step / sqrt(12).
         step_m = math.radians(1e-7) * WGS84_A_M
-        if np.all(np.abs(fused - ned[:, :2]) < 3.0 * step_m):
+        if float(np.sqrt(np.mean((fused - ned[:, :2]) ** 2))) < step_m:
             ned[:, :2] = fused
+            truth_origin += ", fused with velocity"
         truth = Series(t_h, ned)
         truth_vel = Series(t_h, vel)
 
@@ -564,6 +580,13 @@ def _airborne(log: FlightLog, pos: Series | None) -> tuple[str, list[tuple[float
         src = "whole_log"
     if src == "whole_log":
         return src, [(t0, t1)], [], [], sorted(touch)
+    # A switch to a landing mode (a pilot's or a failsafe's) ends the flight too.
+    prev_land = False
+    for e in (e for e in log.events if e.kind == "mode"):
+        is_land = e.text == "land"
+        if is_land and not prev_land and not any(0.0 <= e.t_s - x <= 2.0 for x in ld):
+            ld.append(e.t_s)
+        prev_land = is_land
     starts = sorted(tk)
     if starts_in_air:
         starts = [t0, *starts]

@@ -72,7 +72,7 @@ def test_without_setpoint_the_hover_mean_is_the_reference_as_the_paper_outdoors(
 
 
 def flight(takeoff_at_s=2.0, land_at_s=30.0, end_s=34.0, alt_m=1.4, seed=3,
-           disturbance=None, rate_hz=100.0, noise_m=0.004):
+           disturbance=None, rate_hz=100.0, noise_m=0.004, land_by="command"):
     """A flight with commands: on the ground, take-off (setpoint step), hover with noise,
     land. ``disturbance(t_s) -> (3,)`` adds to the position error."""
     rng = np.random.default_rng(seed)
@@ -80,16 +80,19 @@ def flight(takeoff_at_s=2.0, land_at_s=30.0, end_s=34.0, alt_m=1.4, seed=3,
     sp_ground = (0.0, 0.0, 0.0)
     sp_air = (0.0, 0.0, -alt_m)
     for k in range(int(end_s)):
-        fx.heartbeat(b, float(k))
+        landing = land_by == "mode" and k >= land_at_s
+        fx.heartbeat(b, float(k), custom_mode=fx.PX4_AUTO_LAND if landing else fx.PX4_OFFBOARD)
     b.add(takeoff_at_s - 1e-3, fx.mavlink.MAVLink_command_long_message(
         1, 1, fx.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan, 1.4),
         sysid=255, compid=190)
     b.add(takeoff_at_s - 1e-3, fx.mavlink.MAVLink_command_ack_message(
         fx.mavlink.MAV_CMD_NAV_TAKEOFF, 0))
-    b.add(land_at_s - 1e-3, fx.mavlink.MAVLink_command_long_message(
-        1, 1, fx.mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0), sysid=255, compid=190)
-    b.add(land_at_s - 1e-3, fx.mavlink.MAVLink_command_ack_message(
-        fx.mavlink.MAV_CMD_NAV_LAND, 0))
+    if land_by == "command":
+        b.add(land_at_s - 1e-3, fx.mavlink.MAVLink_command_long_message(
+            1, 1, fx.mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0), sysid=255,
+            compid=190)
+        b.add(land_at_s - 1e-3, fx.mavlink.MAVLink_command_ack_message(
+            fx.mavlink.MAV_CMD_NAV_LAND, 0))
     noise = rng.normal(0.0, noise_m, size=(int(end_s * rate_hz), 3))
     errs = []
     for k in range(int(end_s * rate_hz)):
@@ -123,6 +126,41 @@ def test_hover_window_starts_settle_after_takeoff_and_ends_at_the_land_command()
     assert an.height_m == pytest.approx(1.4, abs=1e-3)
     assert an.takeoffs_s == pytest.approx((2.0 - 1e-3,))
     assert an.landings_s == pytest.approx((30.0 - 1e-3,))
+
+
+def test_a_switch_to_a_landing_mode_ends_the_hover_without_a_land_command():
+    b, _ = flight(land_at_s=25.0, land_by="mode")
+    _, _, an = analysis_of(b.data(), settle_s=8.0)
+    assert an.landings_s == pytest.approx((25.0,))
+    (ph,) = an.phases
+    assert ph.end_s == pytest.approx(25.0)
+
+
+def test_a_setpoint_step_starts_a_new_hover_phase_after_settle():
+    b, errs = flight(land_at_s=40.0, end_s=44.0)
+    # Move the setpoint (and the vehicle) 1 m north at t = 20 s, commanded at 19.95 s.
+    moved = fx.TlogBuilder()
+    for t_us, pkt in b.records:
+        m = fx.mavlink.MAVLink(None).decode(bytearray(pkt))
+        t = t_us * 1e-6
+        if m.get_type() in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED") and \
+                20.0 <= t < 40.0:
+            m.x += 1.0
+            moved.add(t, m)
+        else:
+            moved.records.append((t_us, pkt))
+    moved.add(19.95, fx.mavlink.MAVLink_set_position_target_local_ned_message(
+        int(19.95e3), 1, 1, fx.mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1111_1111_1000,
+        1.0, 0.0, -1.4, 0, 0, 0, 0, 0, 0, 0, 0), sysid=1, compid=197)
+    _, _, an = analysis_of(moved.data(), settle_s=8.0)
+    assert [p.began_by for p in an.phases] == ["takeoff", "setpoint_step"]
+    assert an.phases[0].end_s == pytest.approx(19.95)
+    assert an.phases[1].start_s == pytest.approx(19.95 + 8.0)
+    assert an.steps_s[1] == pytest.approx(20.0)
+    m = ((errs[:, 0] >= 9.999) & (errs[:, 0] < 19.95)) | (
+        (errs[:, 0] >= 27.95) & (errs[:, 0] < 39.999))
+    want = np.sqrt(np.mean(errs[m, 1] ** 2))
+    assert an.hover_rms_m["x"] == pytest.approx(want, abs=1e-5)
 
 
 def damped(t0_s: float, axis: int, peak_m: float, omega: float = 2.5, decay: float = 1.2):
@@ -260,7 +298,7 @@ def test_reader_survives_random_garbage_between_good_records():
 
 
 # -- vision and the scale EKF -------------------------------------------------------------
-def vision_ekf_log(true_scale=2.2, est_scale=2.0, delay_s=0.05):
+def vision_ekf_log(true_scale=2.2, est_scale=2.0, delay_s=0.05, with_velocity=True):
     """A 1 m circle with truth (HIL_STATE_QUATERNION), vision at 10 Hz with a gap, a reset
     and a tracking loss, and the scale EKF's NAMED_VALUE_FLOATs."""
     b = fx.TlogBuilder()
@@ -274,7 +312,7 @@ def vision_ekf_log(true_scale=2.2, est_scale=2.0, delay_s=0.05):
     vel = np.gradient(ned, ts, axis=0)
     lat, lon, alt = fx.ned_to_geodetic(ned)
     for i, t in enumerate(ts):
-        fx.hil_state(b, float(t), lat[i], lon[i], alt[i], vel[i])
+        fx.hil_state(b, float(t), lat[i], lon[i], alt[i], vel[i] if with_velocity else (0, 0, 0))
         if i % 10 == 0:
             fx.local_position(b, float(t), ned[i], vel[i])
             fx.position_target(b, float(t), ned[i])
@@ -304,11 +342,19 @@ def vision_ekf_log(true_scale=2.2, est_scale=2.0, delay_s=0.05):
 def test_truth_from_hil_state_quaternion_is_the_local_frame_to_millimetres():
     b, ned, ts = vision_ekf_log()
     _, log, _ = analysis_of(b.data())
-    assert log.truth_origin == "HOME_POSITION"
+    assert log.truth_origin == "HOME_POSITION, fused with velocity"
     assert np.allclose(log.truth.t_s, ts)
     err = log.truth.v - ned
     assert np.abs(err[:, 2]).max() < 1e-3  # alt in mm
     assert np.sqrt(np.mean(err[:, :2] ** 2)) < 1e-3  # 11 mm steps fused with velocity
+
+
+def test_truth_without_velocity_is_not_smoothed_into_a_wrong_trajectory():
+    b, ned, _ = vision_ekf_log(with_velocity=False)
+    _, log, _ = analysis_of(b.data())
+    assert log.truth_origin == "HOME_POSITION"
+    err = log.truth.v[:, :2] - ned[:, :2]
+    assert np.abs(err).max() < 0.011  # within one latitude step (11 mm)
 
 
 def test_vision_rate_gaps_delay_resets_and_tracking_losses():

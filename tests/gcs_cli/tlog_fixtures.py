@@ -62,11 +62,16 @@ class TlogBuilder:
         return path
 
 
-def heartbeat(b: TlogBuilder, t_s: float, armed: bool = True) -> None:
+PX4_OFFBOARD = 6 << 16
+PX4_AUTO_LAND = (4 << 16) | (6 << 24)
+
+
+def heartbeat(b: TlogBuilder, t_s: float, armed: bool = True,
+              custom_mode: int = PX4_OFFBOARD) -> None:
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
         mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     b.add(t_s, mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, 6 << 16, 4, 3))
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, custom_mode, 4, 3))
 
 
 def local_position(b: TlogBuilder, t_s: float, pos_m, vel_mps=(0.0, 0.0, 0.0)) -> None:
