@@ -1,0 +1,786 @@
+"""Visual-scale EKF: height, climb rate, VSLAM scale and pressure bias (paper Sec. IV-C, eq. 1-6).
+
+A monocular VSLAM map has an unknown scale. This 4-state EKF recovers it from the
+accelerometers and the pressure sensor, and estimates the pressure sensor's offset and drift
+at the same time. Pure core: no I/O, no clock; every call carries a ``time_usec`` (int, one
+clock for all inputs, e.g. sim time).
+
+Model (paper eq. 1-6)
+---------------------
+The paper's state (eq. 2) is ``[p_z, v_z, lambda, b]``: height above the VSLAM origin
+[m, up], climb rate [m/s, up], visual scale [map units per metre], pressure-height bias [m]
+(the pressure height at ``p_z = 0``; the origin is where the first keyframe was taken).
+Input (eq. 1): world vertical acceleration ``a_z`` [m/s^2, up, gravity removed]; see
+:func:`vertical_accel_up_mps2`. Process (eq. 3): ``p' = v``, ``v' = a_z + n_a``,
+``lambda' = n_lambda``, ``b' = n_b``. Measurements: VSLAM height ``h_v = p_z lambda``
+[map units] (eq. 5) and pressure height ``h_p = p_z + b`` [m] (eq. 6).
+
+This filter estimates the same quantities in an equivalent parametrisation,
+``x = [m, w, mu, b]`` with
+
+- ``m = lambda p_z``: the height in map units, ``w = lambda v_z``: the climb rate in map
+  units per second,
+- ``mu = ln(lambda)``,
+- ``b`` as in the paper.
+
+so that eq. 3, 5 and 6 become ::
+
+    m' = w      w' = lambda a_z + lambda n_a      mu' = n_mu      b' = b + n_b
+    h_v(x) = m                                                   (eq. 5, now linear)
+    h_p(x) = m exp(-mu) + b = p_z + b                            (eq. 6)
+
+Why not the paper's form: (1) ``lambda`` must stay positive. With ``mu = ln(lambda)`` in
+the state, ``lambda = exp(mu) > 0`` after any update, however large the innovation; in the
+paper's form a poor initial pair or a glitch can push ``lambda`` through zero, after which
+``h_v`` flips sign and the filter diverges. The random walk of ``mu`` is relative
+(``q_mu`` [1/sqrt(s)] is a fraction of lambda per sqrt(s)), which is how a VSLAM scale
+drifts; a scale step stretches the map at fixed metric height, i.e. moves ``m`` and ``w``
+with ``mu`` (the process noise acts along ``[m, w, 1, 0]``). (2) Hover consistency. In
+hover the scale is not observable: eq. 5 and 6 fix ``lambda p_z`` and ``p_z + b``, not each
+term. Measured on a 60 s noisy hover (1 cm vision at 10 Hz, 0.1 m pressure at 50 Hz), an
+EKF on ``[p_z, v_z, ln(lambda), b]`` (``h_v = p_z exp(mu)``, nonlinear in the precise
+measurement) drifted to -4 .. -28 % scale error while reporting a 5 % std: each vision
+update, linearised at a slightly different point, adds spurious information along the
+unobservable direction. With the precise measurement linear (``h_v = m``) and the
+nonlinearity moved to the 10x noisier pressure, the same hovers end at -1 .. +11 % with a
+reported 9-10 % std (consistent) and moving flights converge as fast.
+
+Outputs are metric: ``height = m exp(-mu)``, ``climb = w exp(-mu)``, ``scale = exp(mu)``,
+with variances by the delta method (``scale_var = lambda^2 var(mu)``, so
+``sigma_lambda / lambda = sigma_mu``). ``mu`` is clamped to ``[ln scale_min, ln scale_max]``
+only to keep the numbers finite under adversarial input.
+
+Discretisation, zero-order-hold input over each IMU interval ``dt`` (exact for the
+kinematics): ``m += w dt + lambda a dt^2 / 2``, ``w += lambda a dt``; Jacobian
+``F = I + [[0, dt, lambda a dt^2/2, 0], [0, 0, lambda a dt, 0], 0, 0]``; process noise
+``lambda^2 q_a^2 [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` on ``(m, w)``,
+``q_mu^2 dt u u^T`` with ``u = [m, w, 1, 0]``, ``q_b^2 dt`` on ``b``.
+
+Outlier gate: each innovation ``y`` with variance ``S = H P H^T + R`` is accepted only if
+the normalised innovation squared ``NIS = y^2 / S`` is at most ``gate_nis`` (chi-square with
+1 degree of freedom: 9.0 is the 3-sigma gate, 99.73 % of good measurements pass). After
+``rejects_before_reset`` rejections of one kind in a row the filter concludes that its own
+state, not the sensor, is wrong (a bad initial pair, a VSLAM jump, a pressure step) and
+re-initialises from the next gated measurement of that kind: vision sets ``m = h_v`` and
+widens the scale to ``reinit_log_scale_std`` (uncorrelated), so that the next vertical
+motion re-estimates it; pressure sets ``b = h_p - p_z``. Both use the linearised covariance.
+
+Delays and asynchrony: the filter keeps a time-ordered log of every input (IMU samples,
+measurements, initialise and scale-reset events) over the last ``history_s`` with the state
+after each. A measurement stamped in the past is inserted at its timestamp, the state
+stored just before it is restored and the log after it is replayed (out-of-sequence
+measurements by re-propagation). The result depends only on the inputs and their
+timestamps, not on their arrival order. An IMU sample ``predict(t, a)`` integrates ``a``
+over ``(t_prev, t]``; a measurement stamped inside that interval is applied at its exact
+time, reached with that sample's ``a``. Events with the same timestamp are ordered IMU,
+pressure, vision, scale reset, initialise (then by arrival): a reset or an initialisation
+takes effect after the measurements of its instant, so a vision height stamped at or
+before a reset belongs to the old map and one stamped after it to the new. A measurement older than
+``history_s`` (or than the oldest logged input), or later than the newest IMU sample, is
+refused with a reason.
+
+Initialisation (Sec. IV-B/IV-C): the VSLAM origin is the first keyframe; the second view is
+taken after a climb. :meth:`ScaleEkf.initialise` takes the map height of the second view
+``h_v``, the pressure height there ``h_p`` and the pressure height at the origin
+``h_p_origin``: ``p_z = h_p - h_p_origin``, ``lambda = h_v / p_z``, ``b = h_p_origin``,
+with the linearised covariance of these formulas for independent readings
+(``pressure_noise_m``, ``vision_noise_map``), the relative scale std floored at
+``init_scale_rel_std_min``.
+
+Convergence: ``converged`` needs (a) observability: vertical travel since the last scale
+(re)initialisation of at least ``converge_travel_m`` (the path length of the height,
+counted from map-height steps larger than ``travel_deadband_m`` so that hover jitter does
+not add up), and (b) ``sigma_lambda / lambda < converge_rel_std``. A hover-only flight
+never reports convergence from its prior alone, however tight the prior.
+
+Not modelled (as in the paper): an accelerometer bias. Feed an acceleration corrected by
+the autopilot's bias estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+GRAVITY_MPS2 = 9.80665
+
+# event kinds; the value is also the tie-break rank for equal timestamps
+_IMU, _PRESSURE, _VISION, _RESET_SCALE, _INIT = 0, 1, 2, 3, 4
+# outcome of a logged measurement
+_NONE, _ACCEPTED, _REJECTED, _REFUSED, _REINIT = 0, 1, 2, 3, 4
+_IEKF_ITERATIONS = 8
+_IEKF_MIN_STEP = 0.01     # ln(lambda) step above which the pressure update iterates
+
+
+def vertical_accel_up_mps2(
+    q_wxyz: tuple[float, float, float, float] | list[float],
+    accel_frd_mps2: tuple[float, float, float] | list[float],
+) -> float:
+    """World vertical acceleration [m/s^2, up positive] from attitude and specific force (eq. 1).
+
+    ``q_wxyz``: attitude, body (FRD) to local NED, ``[w, x, y, z]`` (normalised here).
+    ``accel_frd_mps2``: accelerometer specific force in the body FRD frame [m/s^2]
+    (a vehicle at rest reads ``R^T [0, 0, -g]``).
+    Returns ``-((R f)_down + g)``: 0 at rest, positive when accelerating upwards.
+    """
+    w, x, y, z = (float(c) for c in q_wxyz)
+    fx, fy, fz = (float(c) for c in accel_frd_mps2)
+    n2 = w * w + x * x + y * y + z * z
+    if not n2 > 0.0:
+        raise ValueError(f"quaternion has zero norm: {q_wxyz!r}")
+    # third row of the rotation matrix body->NED, times |q|^2
+    r20 = 2.0 * (x * z - w * y)
+    r21 = 2.0 * (y * z + w * x)
+    r22 = w * w - x * x - y * y + z * z
+    return -((r20 * fx + r21 * fy + r22 * fz) / n2 + GRAVITY_MPS2)
+
+
+@dataclass(frozen=True)
+class ScaleEkfParams:
+    """Parameters of :class:`ScaleEkf` (defaults: MPU-6000-class IMU, MS5611-class baro).
+
+    accel_noise_mps2_per_sqrthz: white noise density of the input a_z [m/s^2/sqrt(Hz)]
+        (5x the MPU-6000's 0.0039 for vibration and attitude error).
+    bias_random_walk_m_per_sqrts: pressure-bias random walk [m/sqrt(s)].
+    log_scale_random_walk_per_sqrts: random walk of ln(lambda) [1/sqrt(s)] (relative drift
+        of the VSLAM scale, fraction of lambda per sqrt(s)).
+    pressure_noise_m: white noise of one pressure-height reading [m].
+    vision_noise_map: white noise of one VSLAM height [map units].
+    init_climb_std_mps: std of v_z at the first initialisation [m/s].
+    init_scale_rel_std_min: floor of sigma_lambda / lambda at initialisation [-].
+    init_min_climb_m: smallest |h_p - h_p_origin| accepted by initialise [m].
+    gate_nis: outlier gate on the normalised innovation squared [-] (chi-square, 1 dof;
+        9.0 = 3 sigma; math.inf disables gating).
+    rejects_before_reset: gated measurements of one kind in a row after which the next
+        gated one re-initialises m and widens lambda (vision) or resets b (pressure) [count].
+    reinit_log_scale_std: std of ln(lambda) after such a vision re-initialisation [-]
+        (1.5: a factor 4.5 either way at 1 sigma; the scale is then all but unknown).
+    history_s: length of the input log for delayed measurements [s].
+    converge_rel_std: convergence threshold on sigma_lambda / lambda [-].
+    converge_travel_m: vertical travel since the last scale (re)init needed before
+        convergence can be reported [m].
+    travel_deadband_m: height step below which motion is not counted as travel [m].
+    scale_min: lower clamp of lambda [map units / m].
+    scale_max: upper clamp of lambda [map units / m].
+    """
+
+    accel_noise_mps2_per_sqrthz: float = 0.02
+    bias_random_walk_m_per_sqrts: float = 0.02
+    log_scale_random_walk_per_sqrts: float = 1e-3
+    pressure_noise_m: float = 0.15
+    vision_noise_map: float = 0.01
+    init_climb_std_mps: float = 0.2
+    init_scale_rel_std_min: float = 0.05
+    init_min_climb_m: float = 0.2
+    gate_nis: float = 9.0
+    rejects_before_reset: int = 10
+    reinit_log_scale_std: float = 1.5
+    history_s: float = 1.0
+    converge_rel_std: float = 0.01
+    converge_travel_m: float = 0.5
+    travel_deadband_m: float = 0.1
+    scale_min: float = 1e-6
+    scale_max: float = 1e6
+
+    def __post_init__(self) -> None:
+        positive = ("pressure_noise_m", "vision_noise_map", "gate_nis", "history_s",
+                    "converge_rel_std", "scale_min", "init_min_climb_m",
+                    "reinit_log_scale_std")
+        non_negative = ("accel_noise_mps2_per_sqrthz", "bias_random_walk_m_per_sqrts",
+                        "log_scale_random_walk_per_sqrts", "init_climb_std_mps",
+                        "init_scale_rel_std_min", "converge_travel_m", "travel_deadband_m")
+        for name in positive:
+            v = getattr(self, name)
+            if not v > 0.0:
+                raise ValueError(f"ScaleEkfParams.{name} must be > 0, got {v!r}")
+        for name in non_negative:
+            v = getattr(self, name)
+            if not 0.0 <= v < math.inf:
+                raise ValueError(f"ScaleEkfParams.{name} must be finite and >= 0, got {v!r}")
+        if not (self.scale_max > self.scale_min and math.isfinite(self.scale_max)):
+            raise ValueError("ScaleEkfParams.scale_max must be finite and > scale_min")
+        if self.rejects_before_reset < 1:
+            raise ValueError("ScaleEkfParams.rejects_before_reset must be >= 1")
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """Outcome of one measurement or initialisation.
+
+    accepted: the state was corrected with it (at its first application; a later replay
+        re-evaluates it and :meth:`ScaleEkf.counts` follows the latest outcome).
+    innovation: measurement minus prediction [m for pressure, map units for vision]
+        (NaN when not computed).
+    nis: normalised innovation squared y^2 / S [-] (NaN when not computed).
+    reason: "accepted", "initialised", or why not / what else happened.
+    """
+
+    accepted: bool
+    innovation: float
+    nis: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class ScaleEkfState:
+    """Estimate at ``time_usec``.
+
+    time_usec: time of the newest input [us] (-1 before any input).
+    height_m: p_z above the VSLAM origin [m, up] (NaN before the first initialise).
+    climb_mps: v_z [m/s, up] (NaN before the first initialise).
+    scale: lambda [map units / m] (NaN while not initialised).
+    scale_var: variance of lambda by the delta method [(map units / m)^2] (NaN likewise).
+    bias_m: pressure-height bias b [m] (NaN before the first initialise).
+    bias_var: variance of b [m^2].
+    height_var: variance of p_z [m^2].
+    travel_m: vertical travel counted since the last scale (re)init [m].
+    converged: scale observable (travel) and sigma_lambda / lambda below the threshold.
+    initialised: lambda initialised (False before initialise and after reset_scale).
+    """
+
+    time_usec: int
+    height_m: float
+    climb_mps: float
+    scale: float
+    scale_var: float
+    bias_m: float
+    bias_var: float
+    height_var: float
+    travel_m: float
+    converged: bool
+    initialised: bool
+
+
+@dataclass(frozen=True)
+class MeasurementCounts:
+    """Measurements by kind and latest outcome [count].
+
+    *_accepted: used to correct the state; *_rejected: gated as outliers; *_refused:
+    unusable (too old, in the future, not finite, state not initialised).
+    vision_reinits / pressure_reinits: automatic re-initialisations after a run of rejections
+    (also counted as accepted).
+    """
+
+    pressure_accepted: int
+    pressure_rejected: int
+    pressure_refused: int
+    vision_accepted: int
+    vision_rejected: int
+    vision_refused: int
+    vision_reinits: int
+    pressure_reinits: int
+
+
+class _Event:
+    """One logged input and the filter snapshot just after it."""
+
+    __slots__ = ("key", "kind", "time", "v0", "v1", "v2", "snap", "outcome")
+
+    def __init__(self, key: tuple[int, int, int], kind: int, time_usec: int,
+                 v0: float, v1: float = 0.0, v2: float = 0.0) -> None:
+        self.key = key
+        self.kind = kind
+        self.time = time_usec
+        self.v0 = v0
+        self.v1 = v1
+        self.v2 = v2
+        self.snap: tuple = ()
+        self.outcome = _NONE
+
+
+class ScaleEkf:
+    """4-state scale EKF (eq. 1-6) with delayed, asynchronous measurements by replay.
+
+    Call :meth:`predict` for every IMU sample in time order (~100 Hz),
+    :meth:`update_pressure` / :meth:`update_vision` for each measurement with its capture
+    time, :meth:`initialise` once the VSLAM has its two initial views. See the module
+    docstring for the model and the design choices.
+    """
+
+    def __init__(self, params: ScaleEkfParams | None = None) -> None:
+        self.params = params if params is not None else ScaleEkfParams()
+        pr = self.params
+        self._qa2 = pr.accel_noise_mps2_per_sqrthz ** 2
+        self._qmu2 = pr.log_scale_random_walk_per_sqrts ** 2
+        self._qb2 = pr.bias_random_walk_m_per_sqrts ** 2
+        self._rp = pr.pressure_noise_m ** 2
+        self._rv = pr.vision_noise_map ** 2
+        self._hist_usec = int(round(pr.history_s * 1e6))
+        self._mu_min = math.log(pr.scale_min)
+        self._mu_max = math.log(pr.scale_max)
+        self._deadband = pr.travel_deadband_m
+        self.reset()
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget everything: state, covariance, input log, counters."""
+        self._log: list[_Event] = []
+        self._seq = 0
+        self._t_imu: int | None = None       # newest IMU sample time
+        self._counts = [0] * 8
+        self._clear_state()
+
+    def _clear_state(self) -> None:
+        self._t: int | None = None            # time the state refers to
+        self._m = self._w = self._mu = self._b = 0.0
+        # upper triangle of P over [m, w, mu, b], row-major: 00 01 02 03 11 12 13 22 23 33
+        self._P: tuple[float, ...] = (0.0,) * 10
+        self._hv = False                       # height / climb / bias valid
+        self._sv = False                       # scale valid
+        self._travel = 0.0                     # [m]
+        self._anchor = 0.0                     # map height of the last counted step
+        self._vrun = 0                         # vision rejections in a row
+        self._prun = 0                         # pressure rejections in a row
+
+    def _snapshot(self) -> tuple:
+        return (self._t, self._m, self._w, self._mu, self._b, self._P, self._hv, self._sv,
+                self._travel, self._anchor, self._vrun, self._prun)
+
+    def _restore(self, s: tuple) -> None:
+        (self._t, self._m, self._w, self._mu, self._b, self._P, self._hv, self._sv,
+         self._travel, self._anchor, self._vrun, self._prun) = s
+
+    # -- outputs --------------------------------------------------------------------------
+    def state(self) -> ScaleEkfState:
+        """The current estimate, metric (see :class:`ScaleEkfState`)."""
+        nan = math.nan
+        t = self._t if self._t is not None else -1
+        if not self._hv:
+            return ScaleEkfState(t, nan, nan, nan, nan, nan, nan, nan, 0.0, False, False)
+        P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
+        m = self._m
+        sg = math.exp(-self._mu)
+        height_var = sg * sg * (P00 - 2.0 * m * P02 + m * m * P22)
+        if self._sv:
+            lam = 1.0 / sg
+            scale, scale_var = lam, lam * lam * P22
+            converged = (self._travel >= self.params.converge_travel_m
+                         and math.sqrt(P22) < self.params.converge_rel_std)
+        else:
+            scale = scale_var = nan
+            converged = False
+        return ScaleEkfState(t, m * sg, self._w * sg, scale, scale_var, self._b, P33,
+                             height_var, self._travel, converged, self._sv)
+
+    def counts(self) -> MeasurementCounts:
+        """Measurement counters by kind and outcome."""
+        return MeasurementCounts(*self._counts)
+
+    def internal_covariance(self) -> list[list[float]]:
+        """4x4 covariance of the internal state ``[m, w, ln(lambda), b]``.
+
+        Units: map units, map units/s, 1, m.
+        """
+        a, b, c, d, e, f, g, h, i, j = self._P
+        return [[a, b, c, d], [b, e, f, g], [c, f, h, i], [d, g, i, j]]
+
+    # -- inputs ---------------------------------------------------------------------------
+    def predict(self, time_usec: int, accel_up_mps2: float) -> None:
+        """Propagate with one IMU sample (eq. 3).
+
+        ``time_usec``: sample time [us], strictly increasing. ``accel_up_mps2``: world
+        vertical acceleration [m/s^2, up, gravity removed] over ``(t_prev, time_usec]``
+        (see :func:`vertical_accel_up_mps2`). Before :meth:`initialise` only the input log
+        advances. Raises ValueError on a non-increasing time or a non-finite input.
+        """
+        t = int(time_usec)
+        a = float(accel_up_mps2)
+        if self._t_imu is not None and t <= self._t_imu:
+            raise ValueError(f"predict: time_usec {t} not after the previous sample "
+                             f"{self._t_imu}")
+        if not math.isfinite(a):
+            raise ValueError(f"predict: acceleration is not finite ({a!r})")
+        self._t_imu = t
+        log = self._log
+        if log and log[-1].time >= t:
+            # only when initialise came before the first IMU sample: keep the order
+            self._insert(_Event((t, _IMU, 0), _IMU, t, a))
+        else:
+            self._propagate(t, a)
+            ev = _Event((t, _IMU, 0), _IMU, t, a)
+            ev.snap = self._snapshot()
+            log.append(ev)
+        cutoff = t - self._hist_usec
+        while len(log) > 1 and log[1].time <= cutoff:
+            log.pop(0)
+
+    def update_pressure(self, time_usec: int, h_p_m: float) -> UpdateResult:
+        """Pressure height ``h_p = p_z + b`` [m, up] captured at ``time_usec`` (eq. 6)."""
+        return self._measure(_PRESSURE, int(time_usec), float(h_p_m))
+
+    def update_vision(self, time_usec: int, h_v_map: float) -> UpdateResult:
+        """VSLAM height ``h_v = p_z lambda`` [map units, up] captured at ``time_usec`` (eq. 5)."""
+        return self._measure(_VISION, int(time_usec), float(h_v_map))
+
+    def initialise(self, time_usec: int, h_v_map: float, h_p_m: float,
+                   h_p_origin_m: float) -> UpdateResult:
+        """Initialise (or re-initialise) lambda, p_z and b from the VSLAM's two initial views.
+
+        ``time_usec``: capture time of the second view [us]; ``h_v_map``: its map height
+        [map units, up] (the origin, the first keyframe, is at map height 0); ``h_p_m``:
+        pressure height at the second view [m]; ``h_p_origin_m``: pressure height at the
+        first keyframe [m]. Sets ``p_z = h_p - h_p_origin``, ``lambda = h_v / p_z``,
+        ``b = h_p_origin``; ``v_z`` is kept if already valid, else 0. Refused (state
+        unchanged) if ``|p_z| < init_min_climb_m``, ``h_v / p_z <= 0`` or the time is out
+        of the log's range. Convergence starts over (travel 0).
+        """
+        t = int(time_usec)
+        hv, hp, hp0 = float(h_v_map), float(h_p_m), float(h_p_origin_m)
+        if not all(math.isfinite(x) for x in (hv, hp, hp0)):
+            return UpdateResult(False, math.nan, math.nan, "refused: not finite")
+        climb = hp - hp0
+        if abs(climb) < self.params.init_min_climb_m:
+            return UpdateResult(False, math.nan, math.nan,
+                                f"refused: climb {climb:.3f} m below init_min_climb_m")
+        if not hv / climb > 0.0:
+            return UpdateResult(False, math.nan, math.nan,
+                                "refused: map height and climb have opposite signs")
+        key = (t, _INIT, self._seq + 1)
+        if self._log:
+            why = self._check_time(key)
+            if why:
+                return UpdateResult(False, math.nan, math.nan, why)
+        self._seq += 1
+        self._insert(_Event(key, _INIT, t, hv, hp, hp0))
+        return UpdateResult(True, math.nan, math.nan, "initialised")
+
+    def reset_scale(self) -> None:
+        """VSLAM reset: lambda back to uninitialised (its covariance cleared), p_z, v_z, b kept.
+
+        Takes effect at the newest input time; vision is refused until :meth:`initialise`.
+        """
+        if not self._log:
+            self._apply_reset_scale()
+            return
+        t = self._log[-1].time
+        self._seq += 1
+        self._insert(_Event((t, _RESET_SCALE, self._seq), _RESET_SCALE, t, 0.0))
+
+    # -- internals ------------------------------------------------------------------------
+    def _check_time(self, key: tuple[int, int, int]) -> str:
+        """Why an event with ``key`` cannot be logged ("" if it can)."""
+        t = key[0]
+        log = self._log
+        newest = self._t_imu if self._t_imu is not None else log[-1].time
+        if t > newest:
+            return f"refused: in the future ({t - newest} us after the newest input)"
+        if self._t_imu is not None and (t < newest - self._hist_usec or key < log[0].key):
+            return f"refused: older than the history ({newest - t} us before the newest input)"
+        return ""
+
+    def _measure(self, kind: int, t: int, z: float) -> UpdateResult:
+        ci = 0 if kind == _PRESSURE else 3
+        why = "refused: not finite" if not math.isfinite(z) else ""
+        key = (t, kind, self._seq + 1)
+        if not why:
+            why = self._check_time(key) if self._log else "refused: no input yet"
+        if why:
+            self._counts[ci + 2] += 1
+            return UpdateResult(False, math.nan, math.nan, why)
+        self._seq += 1
+        return self._insert(_Event(key, kind, t, z))
+
+    def _insert(self, ev: _Event) -> UpdateResult:
+        """Insert ``ev`` in time order, replay the log from it; return the result of ``ev``."""
+        log = self._log
+        key = ev.key
+        n = len(log)
+        k = n
+        while k > 0 and log[k - 1].key > key:
+            k -= 1
+        log.insert(k, ev)
+        if k == 0:
+            self._clear_state()
+        elif k < n:
+            self._restore(log[k - 1].snap)            # else: the state is log[-1]'s already
+        res: tuple[int, float, float, str] = (_ACCEPTED, math.nan, math.nan, "")
+        for i in range(k, n + 1):
+            e = log[i]
+            kind = e.kind
+            if kind == _IMU:
+                self._propagate(e.time, e.v0)
+            else:
+                if self._t is None:
+                    self._t = e.time
+                elif e.time > self._t:
+                    # reach the event's time with the acceleration of the IMU sample whose
+                    # interval holds it (the next IMU event in the log)
+                    j = i + 1
+                    while log[j].kind != _IMU:
+                        j += 1
+                    self._propagate(e.time, log[j].v0)
+                if kind == _INIT:
+                    self._apply_init(e.v0, e.v1, e.v2)
+                elif kind == _RESET_SCALE:
+                    self._apply_reset_scale()
+                else:
+                    r = self._apply_measurement(kind, e.v0)
+                    if r[0] != e.outcome:
+                        self._recount(kind, e.outcome, r[0])
+                        e.outcome = r[0]
+                    if e is ev:
+                        res = r
+            e.snap = self._snapshot()
+        return UpdateResult(res[0] in (_ACCEPTED, _REINIT), res[1], res[2], res[3])
+
+    def _recount(self, kind: int, old: int, new: int) -> None:
+        if old == new:
+            return
+        c = self._counts
+        base = 0 if kind == _PRESSURE else 3
+        extra = 7 if kind == _PRESSURE else 6       # pressure / vision re-inits
+        for outcome, sign in ((old, -1), (new, 1)):
+            if outcome == _ACCEPTED:
+                c[base] += sign
+            elif outcome == _REJECTED:
+                c[base + 1] += sign
+            elif outcome == _REFUSED:
+                c[base + 2] += sign
+            elif outcome == _REINIT:
+                c[base] += sign
+                c[extra] += sign
+
+    def _propagate(self, t: int, a: float) -> None:
+        """Advance state and covariance to ``t`` with acceleration ``a`` [m/s^2] (eq. 3)."""
+        t0 = self._t
+        self._t = t
+        if t0 is None or not self._hv or t <= t0:
+            return
+        dt = (t - t0) * 1e-6
+        lam = math.exp(self._mu)
+        la = lam * a
+        al = 0.5 * la * dt * dt                       # d m' / d mu
+        be = la * dt                                  # d w' / d mu
+        w0 = self._w
+        m = self._m + w0 * dt + al
+        w = w0 + be
+        self._m = m
+        self._w = w
+        P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
+        # A = F P (rows 0 and 1 change), then P' = A F^T
+        A00 = P00 + dt * P01 + al * P02
+        A01 = P01 + dt * P11 + al * P12
+        A02 = P02 + dt * P12 + al * P22
+        A03 = P03 + dt * P13 + al * P23
+        A11 = P11 + be * P12
+        A12 = P12 + be * P22
+        A13 = P13 + be * P23
+        qa = self._qa2 * lam * lam * dt
+        dt2 = dt * dt
+        if self._sv:
+            qm = self._qmu2 * dt                      # along u = [m, w, 1, 0]
+        else:
+            qm = 0.0
+        self._P = (A00 + dt * A01 + al * A02 + qa * dt2 / 3.0 + qm * m * m,
+                   A01 + be * A02 + 0.5 * qa * dt + qm * m * w,
+                   A02 + qm * m,
+                   A03,
+                   A11 + be * A12 + qa + qm * w * w,
+                   A12 + qm * w,
+                   A13,
+                   P22 + qm,
+                   P23,
+                   P33 + self._qb2 * dt)
+        if self._sv:
+            d = (m - self._anchor) / lam
+            if d > self._deadband or d < -self._deadband:
+                self._travel += abs(d)
+                self._anchor = m
+
+    def _apply_measurement(self, kind: int, z: float) -> tuple[int, float, float, str]:
+        """Scalar EKF update (eq. 5 or 6) with gate; returns (outcome, y, nis, reason).
+
+        Vision (eq. 5, linear in this parametrisation): the standard update, gated on
+        ``NIS = y^2 / S``. Pressure (eq. 6, nonlinear in ln(lambda)): the standard update
+        when it passes the gate and moves ln(lambda) by at most ``_IEKF_MIN_STEP``;
+        otherwise (far-off scale, e.g. after a re-initialisation) an iterated EKF update
+        (Gauss-Newton on the linearisation point, at most ``_IEKF_ITERATIONS``) gated on its
+        MAP cost ``J = r^2 / R + dx^T P^-1 dx = r^2 S / R^2`` (``r`` the residual at the
+        solution), which equals ``y^2 / S`` for a linear measurement; one linearisation at
+        a far-off ln(lambda) would misjudge both the step and the gate. (Iterating every
+        update was measured to bias a long hover: -13 .. -22 % in 120 s, along the
+        unobservable direction; the single step does not.)
+        """
+        nan = math.nan
+        if not self._hv:
+            return (_REFUSED, nan, nan, "refused: not initialised")
+        m0, w0, mu0, b0 = self._m, self._w, self._mu, self._b
+        P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
+        if kind == _PRESSURE:
+            r = self._rp
+            gate = self.params.gate_nis
+            m, mu, b = m0, mu0, b0
+            y = z - (m0 * math.exp(-mu0) + b0)                  # eq. 6, at the prior
+            nis = nan
+            for it in range(_IEKF_ITERATIONS):
+                sg = math.exp(-mu)
+                h0, h2 = sg, -m * sg                            # H = [h0, 0, h2, 1]
+                c0 = P00 * h0 + P02 * h2 + P03
+                c1 = P01 * h0 + P12 * h2 + P13
+                c2 = P02 * h0 + P22 * h2 + P23
+                c3 = P03 * h0 + P23 * h2 + P33
+                s = h0 * c0 + h2 * c2 + c3 + r
+                # innovation of the linearisation at (m, mu, b), referred to the prior
+                e = z - (m * sg + b) - (h0 * (m0 - m) + h2 * (mu0 - mu) + (b0 - b))
+                g = e / s
+                mu_new = mu0 + c2 * g
+                if mu_new < self._mu_min:
+                    mu_new = self._mu_min
+                elif mu_new > self._mu_max:
+                    mu_new = self._mu_max
+                m, b = m0 + c0 * g, b0 + c3 * g
+                step = abs(mu_new - mu)
+                mu = mu_new
+                if it == 0 and step <= _IEKF_MIN_STEP and y * y / s <= gate:
+                    nis = y * y / s                             # plain EKF suffices
+                    break
+                if step < 1e-9:
+                    break
+            if nis != nis:
+                res = z - (m * math.exp(-mu) + b)
+                nis = res * res * s / (r * r)
+        else:
+            if not self._sv:
+                return (_REFUSED, nan, nan, "refused: scale not initialised")
+            r = self._rv
+            y = z - m0                                          # eq. 5
+            c0, c1, c2, c3 = P00, P01, P02, P03                 # H = [1, 0, 0, 0]
+            s = P00 + r
+            nis = y * y / s
+            g = y / s
+            m, mu, b = m0 + c0 * g, mu0 + c2 * g, b0 + c3 * g
+            mu = self._mu_min if mu < self._mu_min else (
+                self._mu_max if mu > self._mu_max else mu)
+        gate = self.params.gate_nis
+        if not nis <= gate:
+            run = (self._prun if kind == _PRESSURE else self._vrun) + 1
+            if run > self.params.rejects_before_reset:
+                what = self._reinit_from(kind, z)
+                return (_REINIT, y, nis, f"re-initialised {what} after {run - 1} rejections")
+            if kind == _PRESSURE:
+                self._prun = run
+            else:
+                self._vrun = run
+            return (_REJECTED, y, nis, f"rejected: NIS {nis:.3g} > gate {gate:g}")
+        if kind == _PRESSURE:
+            self._prun = 0
+        else:
+            self._vrun = 0
+        self._m, self._w, self._mu, self._b = m, w0 + c1 * g, mu, b
+        inv = 1.0 / s
+        self._P = (P00 - c0 * c0 * inv, P01 - c0 * c1 * inv, P02 - c0 * c2 * inv,
+                   P03 - c0 * c3 * inv, P11 - c1 * c1 * inv, P12 - c1 * c2 * inv,
+                   P13 - c1 * c3 * inv, P22 - c2 * c2 * inv, P23 - c2 * c3 * inv,
+                   P33 - c3 * c3 * inv)
+        return (_ACCEPTED, y, nis, "accepted")
+
+    def _reinit_from(self, kind: int, z: float) -> str:
+        """Re-initialise after a run of rejections; returns what was reset.
+
+        Vision: ``m = h_v`` (independent, var R) and ln(lambda) widened to
+        ``reinit_log_scale_std`` (uncorrelated), so that the next vertical motion
+        re-estimates it. Pressure, if the scale is trusted (the convergence test holds): a
+        pressure step, ``b = h_p - p_z`` with its linearised covariance. Pressure with an
+        untrusted scale (e.g. a bad initial pair): the metric height is the suspect, so
+        ``lambda = m / (h_p - b)`` with its linearised covariance when ``h_p - b`` is a
+        usable height (same sign as ``m``, at least ``init_min_climb_m``), else ``b`` is
+        reset as above with ln(lambda) widened, which pins ``p_z + b`` and leaves their
+        split, unobservable in hover, to the next motion. All but the pressure step restart
+        the travel count.
+        """
+        P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
+        m, mu = self._m, self._mu
+        pr = self.params
+        wide = pr.reinit_log_scale_std ** 2
+        if kind == _VISION:
+            self._m = z
+            self._P = (self._rv, 0.0, 0.0, 0.0, P11, 0.0, P13, max(P22, wide), 0.0, P33)
+            self._vrun = 0
+            self._travel = 0.0
+            self._anchor = z
+            return "m"
+        self._prun = 0
+        trusted = (self._travel >= pr.converge_travel_m
+                   and math.sqrt(P22) < pr.converge_rel_std)
+        p_new = z - self._b
+        if not trusted and abs(p_new) >= pr.init_min_climb_m and m / p_new > 0.0:
+            # mu' = ln m - ln(z - b): gradient over (m, w, mu, b) [1/m, 0, 0, 1/p'],
+            # plus the reading's noise R / p'^2; the floor keeps it from overconfidence
+            gm, gb = 1.0 / m, 1.0 / p_new
+            var = gm * gm * P00 + 2.0 * gm * gb * P03 + gb * gb * (P33 + self._rp)
+            floor = pr.init_scale_rel_std_min ** 2
+            self._mu = min(max(math.log(m / p_new), self._mu_min), self._mu_max)
+            self._P = (P00, P01, gm * P00 + gb * P03, P03, P11, gm * P01 + gb * P13, P13,
+                       max(var, floor), gm * P03 + gb * P33, P33)
+            self._travel = 0.0
+            self._anchor = m
+            return "lambda"
+        sg = math.exp(-mu)
+        self._b = z - m * sg
+        if trusted:
+            # b' = z - m exp(-mu): gradient over (m, w, mu) [-sg, 0, m sg], new b independent
+            self._P = (P00, P01, P02, -sg * P00 + m * sg * P02, P11, P12,
+                       -sg * P01 + m * sg * P12, P22, -sg * P02 + m * sg * P22,
+                       sg * sg * (P00 - 2.0 * m * P02 + m * m * P22) + self._rp)
+            return "b"
+        W = max(P22, wide)
+        self._P = (P00, P01, 0.0, -sg * P00, P11, 0.0, -sg * P01, W, m * sg * W,
+                   sg * sg * P00 + m * m * sg * sg * W + self._rp)
+        self._travel = 0.0
+        self._anchor = m
+        return "b, widened lambda"
+
+    def _apply_init(self, hv: float, hp: float, hp0: float) -> None:
+        """State and covariance from the initial pair (linearised, independent readings)."""
+        rp, rv = self._rp, self._rv
+        p = hp - hp0
+        mu = math.log(hv / p)
+        mu = min(max(mu, self._mu_min), self._mu_max)
+        lam = math.exp(mu)
+        if self._hv:
+            # keep the metric climb rate and its variance
+            P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
+            sg_old = math.exp(-self._mu)
+            w_old = self._w
+            v = w_old * sg_old
+            var_v = sg_old * sg_old * (P11 - 2.0 * w_old * P12 + w_old * w_old * P22)
+        else:
+            v = 0.0
+            var_v = self.params.init_climb_std_mps ** 2
+        # Jacobian of (m, mu, b) w.r.t. (h_v, h_p, h_p0): [1,0,0], [1/hv,-1/p,1/p], [0,0,1]
+        var_mu = rv / (hv * hv) + 2.0 * rp / (p * p)
+        floor = self.params.init_scale_rel_std_min ** 2
+        if var_mu < floor:
+            var_mu = floor
+        self._m = hv
+        self._w = lam * v
+        self._mu = mu
+        self._b = hp0
+        self._P = (rv, 0.0, rv / hv, 0.0, lam * lam * var_v, 0.0, 0.0, var_mu, rp / p, rp)
+        self._hv = True
+        self._sv = True
+        self._travel = 0.0
+        self._anchor = hv
+        self._vrun = 0
+        self._prun = 0
+
+    def _apply_reset_scale(self) -> None:
+        """Scale unknown: keep metric height/climb/bias, drop every covariance with ln(lambda).
+
+        ``lambda`` stays frozen internally (m = lambda p_z at the frozen value), so the
+        metric covariance is ``G P G^T`` with ``G`` rows ``[1,0,-m,0]``, ``[0,1,-w,0]``,
+        ``0``, ``[0,0,0,1]`` and the ln(lambda) row and column zero.
+        """
+        P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
+        m, w = self._m, self._w
+        self._P = (P00 - 2.0 * m * P02 + m * m * P22,
+                   P01 - m * P12 - w * P02 + m * w * P22,
+                   0.0,
+                   P03 - m * P23,
+                   P11 - 2.0 * w * P12 + w * w * P22,
+                   0.0,
+                   P13 - w * P23,
+                   0.0, 0.0, P33)
+        self._sv = False
+        self._travel = 0.0
+        self._vrun = 0
