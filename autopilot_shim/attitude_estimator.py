@@ -46,6 +46,8 @@ from autopilot_shim.quat import Quat, Vec3, quat_from_euler, quat_mul, rotate_wo
 
 G_MPS2 = 9.80665
 
+REST_BIAS_TAU_S = 0.4  # averaging time of the gyro bias at rest on the ground [s]
+
 
 @dataclass(frozen=True)
 class MahonyParams:
@@ -119,6 +121,10 @@ class AttitudeEstimator:
         self._heading_err_rad = 0.0
         self._mag_dt_s = 0.0
         self.aligning = False  # set by the caller while the vehicle is disarmed on the ground
+        # Cleared by the caller in flight without a kinematic acceleration reference (no
+        # position): a multirotor's accelerometer then reads rotor and body drag as tilt,
+        # which feeds a drift back into the attitude, so the gyros carry it alone.
+        self.use_accel = True
 
     # -- outputs ---------------------------------------------------------------------------
     @property
@@ -237,7 +243,7 @@ class AttitudeEstimator:
         dz = 1.0 - 2.0 * (qx * qx + qy * qy)
         ex = ey = ez = 0.0
         tilt_err = 0.0
-        if w_acc > 0.0:
+        if w_acc > 0.0 and self.use_accel:
             inv = -1.0 / an  # measured reference axis: -f/|f|
             mx, my, mz = ax * inv, ay * inv, az * inv
             if acc_ned_mps2 is None:
@@ -281,7 +287,16 @@ class AttitudeEstimator:
         # gyro bias integral (frozen during fast rotation), clamped
         rx, ry, rz = gx - self._bx, gy - self._by, gz - self._bz
         lim = p.bias_learn_max_rate_rad_s
-        if rx * rx + ry * ry + rz * rz < lim * lim:
+        if self.aligning and rx * rx + ry * ry + rz * rz < lim * lim:
+            # disarmed on the ground, at rest: the gyros read their bias, so average it
+            # (much faster and more exact than the Mahony integral, which also sees the
+            # accelerometer's bias as tilt)
+            k = dt_s / REST_BIAS_TAU_S
+            self._bx += (gx - self._bx) * k
+            self._by += (gy - self._by) * k
+            self._bz += (gz - self._bz) * k
+            rx, ry, rz = gx - self._bx, gy - self._by, gz - self._bz
+        elif rx * rx + ry * ry + rz * rz < lim * lim:
             kdt = (max(p.ki, p.ki_align) if align else p.ki) * dt_s
             bmax = p.gyro_bias_max_rad_s
             b = self._bx - kdt * ex

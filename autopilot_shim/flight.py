@@ -242,6 +242,7 @@ class FlightCore:
             hgt.add_pressure_alt(s.pressure_alt_m)
         att = self.att
         att.aligning = not self.commander.armed
+        att.use_accel = not (self.commander.controller_active and not self.xy_ok)
         att.update(dt, s.gyro_frd_rad_s, s.accel_frd_mps2, s.mag_frd_gauss if s.mag_new else None,
                    acc_ned_mps2=self.acc_kin_ned_mps2)
         q = att.q_wxyz

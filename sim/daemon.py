@@ -23,6 +23,7 @@ import logging
 import math
 import os
 import select
+import signal
 import socket
 import sys
 import time
@@ -85,7 +86,10 @@ def _recv_line(c: SyncClient, timeout_s: float) -> dict[str, Any]:
             raise SimError(f"sync client {c.name!r} did not answer within {timeout_s:.0f} s")
         r, _, _ = select.select([c.sock], [], [], left)
         if r:
-            chunk = c.sock.recv(65536)
+            try:
+                chunk = c.sock.recv(65536)
+            except OSError as exc:
+                raise SimError(f"sync client {c.name!r} disconnected ({exc})") from None
             if not chunk:
                 raise SimError(f"sync client {c.name!r} disconnected")
             c.buf += chunk
@@ -382,6 +386,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None, metavar="CALIB.json",
                    help="render the downward camera with this calibration, publish on Zenoh")
     p.add_argument("--camera-rate-hz", type=float, default=20.0)
+    p.add_argument("--init-s", type=float, default=None,
+                   help="extra time before the scenario's hover for VSLAM initialisation [s]")
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
@@ -390,15 +396,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop_on_sigterm(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # stopped by the launcher or docker: save the truth, as on Ctrl-C
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m sim``; returns the process exit code."""
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="sim: %(message)s", stream=sys.stderr)
     try:
         scenario = (load_scenario(args.scenario) if args.scenario
                     else Scenario(name="free", takeoff_alt_m=1.0, hover_s=1.0))
-        scenario = scenario.with_overrides(seed=args.seed, airframe=args.airframe)
+        scenario = scenario.with_overrides(seed=args.seed, airframe=args.airframe,
+                                           init_s=args.init_s)
         af = load_airframe(scenario.airframe)
     except ConfigError as exc:
         print(f"sim: error: {exc}", file=sys.stderr)

@@ -19,7 +19,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -28,8 +28,17 @@ from sim.config import ConfigError
 from sim.mav import Encoder, Parser, mavlink
 from sim.report import build_report
 from sim.scenario import Scenario, load_scenario
+from vision.camera import default_calibration_path
 
 TLOG_BASE_USEC = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: fixed, so logs repeat
+DEFAULT_CALIB = default_calibration_path()
+PX4_ALTCTL = 2
+# The companion's MAVLink contract (companion/protocol.py), repeated here so that the sim
+# does not import the companion: VSLAM init to component 197.
+MAV_COMP_ID_VIO = 197
+MAV_CMD_VSLAM_INIT = 31010
+VSLAM_INIT_AFTER_S = 5.0  # camera runs: VSLAM init this long after the take-off command
+CAMERA_INIT_S = 6.0  # ... and the hover phase starts this much later than with mocap
 GCS_SYSID = 255
 GCS_COMPID = 190
 
@@ -55,13 +64,15 @@ class Ports:
     onboard_remote: int = 14540
     gcs_bind: int = 18570
     gcs_remote: int = 14550
+    zenoh_sim: int = 7447  # the sim's Zenoh endpoint (camera frames)
+    zenoh_companion: int = 7448  # the companion's (fleet telemetry, commands)
 
     @staticmethod
     def isolated() -> Ports:
         """Free ports everywhere, for tests and parallel runs."""
         tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
         return Ports(free_port(tcp), free_port(tcp), free_port(udp), free_port(udp),
-                     free_port(udp), free_port(udp))
+                     free_port(udp), free_port(udp), free_port(tcp), free_port(tcp))
 
 
 class Child:
@@ -137,8 +148,10 @@ def pin_lockstep_pair(sim_pid: int, autopilot_pid: int) -> bool:
 class ScenarioDriver:
     """The ground station side of a scenario, woken by the sim at exact sim times."""
 
-    def __init__(self, sc: Scenario, ports: Ports, answer_timeout_s: float = 20.0) -> None:
+    def __init__(self, sc: Scenario, ports: Ports, answer_timeout_s: float = 20.0,
+                 camera: bool = False) -> None:
         self.sc = sc
+        self.camera = camera
         self.ports = ports
         self.timeout_s = answer_timeout_s
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -148,7 +161,7 @@ class ScenarioDriver:
         self.enc = Encoder(GCS_SYSID, GCS_COMPID)
         self.parser = Parser()
         self.events: list[dict[str, Any]] = []
-        self.stage = "arm"
+        self.stage = "altctl" if camera else "arm"
         self.armed_seen = False
         self.landing_from_s = math.inf
 
@@ -176,12 +189,13 @@ class ScenarioDriver:
         finally:
             self.udp.settimeout(0.05)
 
-    def command(self, t_s: float, cmd: int, *params: float) -> int:
-        """Send COMMAND_LONG and return the COMMAND_ACK result."""
+    def command(self, t_s: float, cmd: int, *params: float, component: int = 1) -> int:
+        """Send COMMAND_LONG (to the autopilot or, through it, another component) and
+        return the COMMAND_ACK result."""
         self._drain()
         p = list(params) + [0.0] * (7 - len(params))
         self.udp.sendto(self.enc.pack(mavlink.MAVLink_command_long_message(
-            1, 1, cmd, 0, *p)), self.target)
+            1, component, cmd, 0, *p)), self.target)
         ack = self._wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd,
                          f"command {cmd}")
         self.events.append({"t_s": round(t_s, 3), "command": cmd, "result": int(ack.result)})
@@ -201,6 +215,12 @@ class ScenarioDriver:
         """Act at sim time ``t_s``; returns the reply for the sim (more wake times, stop)."""
         sc = self.sc
         us = int(round(t_s * 1e6))
+        if self.stage == "altctl":  # camera runs: no position before VSLAM, fly on height
+            res = self.command(t_s, mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_ALTCTL)
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise LaunchError(f"altitude mode refused (result {res})")
+            self.stage = "arm"
+            return self.wake(t_s)
         if self.stage == "arm":
             ok = self.command(t_s, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
             if ok != mavlink.MAV_RESULT_ACCEPTED:
@@ -214,11 +234,25 @@ class ScenarioDriver:
                                math.nan, math.nan, sc.home.alt_m + sc.takeoff_alt_m)
             if alt != mavlink.MAV_RESULT_ACCEPTED:
                 raise LaunchError(f"take-off refused (result {alt})")
+            if self.camera:
+                self.stage = "vslam"
+                return {"done": True,
+                        "wake_us": [int((sc.takeoff_at_s + VSLAM_INIT_AFTER_S) * 1e6)]}
+            self.stage = "land"
+            return {"done": True, "wake_us": [int(sc.land_at_s * 1e6)]}
+        if self.stage == "vslam":
+            res = self.command(t_s, MAV_CMD_VSLAM_INIT, component=MAV_COMP_ID_VIO)
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise LaunchError(f"VSLAM init refused by the companion (result {res})")
             self.stage = "land"
             return {"done": True, "wake_us": [int(sc.land_at_s * 1e6)]}
         if self.stage == "land":
             res = self.command(t_s, mavlink.MAV_CMD_NAV_LAND)
             if res != mavlink.MAV_RESULT_ACCEPTED:
+                if not self.armed():  # a failsafe landed it already: the report says so
+                    return {"done": True, "stop": True,
+                            "reason": "the vehicle had landed and disarmed before the land "
+                                      "command (failsafe)"}
                 raise LaunchError(f"landing refused (result {res})")
             self.landing_from_s = t_s
             self.stage = "landed?"
@@ -248,7 +282,7 @@ class ScenarioDriver:
 
 @dataclass(frozen=True)
 class StackOptions:
-    """How to start one SITL stack (sim, autopilot, mocap)."""
+    """How to start one SITL stack (sim, autopilot, and mocap or camera + companion)."""
 
     speed: float = 0.0
     sync_clients: int = 2
@@ -256,6 +290,8 @@ class StackOptions:
     autopilot_extra: tuple[str, ...] = ()
     mocap_extra: tuple[str, ...] = ()
     pin: bool = True
+    vision: str = "mocap"  # or "camera": the sim renders, the companion tracks
+    companion_extra: tuple[str, ...] = ()
 
 
 def start_stack(sc: Scenario, params: dict[str, float], ports: Ports, out: Path,
@@ -265,11 +301,16 @@ def start_stack(sc: Scenario, params: dict[str, float], ports: Ports, out: Path,
     py = sys.executable
     params_path = out / "params.json"
     params_path.write_text(json.dumps(params, indent=1))
+    camera = opt.vision == "camera"
+    cam_extra: tuple[str, ...] = ()
+    if camera:
+        cam_extra = ("--camera", str(DEFAULT_CALIB), "--zenoh-listen",
+                     f"tcp/127.0.0.1:{ports.zenoh_sim}", "--init-s", str(sc.init_s))
     sim = Child("sim", [py, "-m", "sim", "--seed", str(sc.seed), "--airframe", sc.airframe,
                         "--speed", str(opt.speed), "--hil-port", str(ports.hil),
                         "--sync-port", str(ports.sync), "--sync-clients",
                         str(opt.sync_clients), "--truth-out", str(out / "truth.npz"),
-                        *opt.sim_extra], out / "sim.log")
+                        *cam_extra, *opt.sim_extra], out / "sim.log")
     children.append(sim)
     sim.wait_line("sim: listening", 60)
     ap = Child("autopilot", [
@@ -284,6 +325,19 @@ def start_stack(sc: Scenario, params: dict[str, float], ports: Ports, out: Path,
     ap.wait_line("autopilot: ready", 60)
     if opt.pin:
         pin_lockstep_pair(sim.proc.pid, ap.proc.pid)
+    if camera:
+        comp = Child("companion", [
+            py, "-m", "companion", "--seed", str(sc.seed + 7919),
+            *(("--sync", f"127.0.0.1:{ports.sync}") if opt.speed == 0 else ()),
+            "--bind", f"127.0.0.1:{ports.onboard_remote}",
+            "--autopilot", f"127.0.0.1:{ports.onboard_bind}",
+            "--zenoh-connect", f"tcp/127.0.0.1:{ports.zenoh_sim}",
+            "--zenoh-listen", f"tcp/127.0.0.1:{ports.zenoh_companion}",
+            "--record", str(out / "companion.npz"), *opt.companion_extra],
+            out / "companion.log")
+        children.append(comp)
+        comp.wait_line("companion: ready", 60)
+        return sim, ap
     children.append(Child("mocap", [
         py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
         "--sync", f"127.0.0.1:{ports.sync}", "--autopilot",
@@ -305,10 +359,9 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2
-    if args.vision != "mocap":
-        print(f"sitl: error: --vision {args.vision}: only 'mocap' is available in this build",
-              file=sys.stderr)
-        return 2
+    camera = args.vision == "camera"
+    if camera:
+        sc = sc.with_overrides(init_s=CAMERA_INIT_S)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ports = Ports.isolated() if args.isolated else Ports()
@@ -319,15 +372,21 @@ def run(args: argparse.Namespace) -> int:
     children: list[Child] = []
     wall0 = time.monotonic()
     opt = StackOptions(
-        speed=args.speed, sync_clients=2, sim_extra=("--scenario", args.scenario),
+        speed=args.speed, sync_clients=1 if camera and args.speed > 0 else 2,
+        sim_extra=("--scenario", args.scenario),
         autopilot_extra=("--tlog-base-usec", str(TLOG_BASE_USEC))
         + (("--params", args.extra_params) if args.extra_params else ()),
         mocap_extra=("--rate-hz", str(args.mocap_rate_hz), "--noise-m",
                      str(args.mocap_noise_m), "--latency", str(args.mocap_latency)),
-        pin=not args.no_pin)
+        pin=not args.no_pin, vision=args.vision,
+        companion_extra=("--latency", str(args.camera_latency), "--rate-hz",
+                         str(args.camera_rate_hz)))
+    if camera:
+        opt = replace(opt, sim_extra=opt.sim_extra + ("--camera-rate-hz",
+                                                      str(args.camera_rate_hz)))
     try:
         sim, ap = start_stack(sc, params, ports, out, opt, children)
-        driver = ScenarioDriver(sc, ports)
+        driver = ScenarioDriver(sc, ports, camera=camera)
         print(f"sitl: flying {sc.name} (seed {sc.seed}); logs in {out}", file=sys.stderr,
               flush=True)
         try:
@@ -351,7 +410,8 @@ def run(args: argparse.Namespace) -> int:
         for c in reversed(children):
             c.stop()
     wall = time.monotonic() - wall0
-    report = build_report(sc, truth, tlog, args.vision, wall)
+    report = build_report(sc, truth, tlog, args.vision, wall,
+                          out / "companion.npz" if camera else None)
     report["commands"] = driver.events
     (out / "report.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
@@ -421,6 +481,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--mocap-rate-hz", type=float, default=10.0)
     r.add_argument("--mocap-noise-m", type=float, default=0.01)
     r.add_argument("--mocap-latency", type=float, default=0.05)
+    r.add_argument("--camera-rate-hz", type=float, default=10.0,
+                   help="camera frame rate with --vision camera [Hz]")
+    r.add_argument("--camera-latency", type=float, default=0.05,
+                   help="modelled frame-to-estimate latency with --vision camera [s]")
     u = sub.add_parser("up", help="a long-running SITL for MAVSDK, MAVProxy, QGC and gcs")
     u.add_argument("--scenario", default=None, help="environment (wind, home) from a scenario")
     u.add_argument("--speed", type=float, default=1.0, help="1 = real time (default)")

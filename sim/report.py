@@ -138,8 +138,81 @@ def crashed(t_s: np.ndarray, q: np.ndarray, on_ground: np.ndarray, sc: Scenario,
     return False, ""
 
 
-def build_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_time_s: float
-                 ) -> dict[str, Any]:
+def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: np.ndarray,
+                   sc: Scenario) -> dict[str, Any] | None:
+    """Scale, pressure bias and VSLAM figures of a camera run from the companion's record
+    (``companion.npz``, one row per frame) against the truth; None without a record.
+
+    True scale: the map height above the ground ``h_v`` over the true height above the
+    ground, median over the hover. ``converged_after_s``: from the map's initialisation to
+    the first frame after which the EKF's scale error stays under 2 %. True pressure bias:
+    the mean over the hover of the pressure altitude minus the true height (white noise
+    averages out). ``frame_offset_m``: mean of truth minus the vision position over the
+    hover, the registration of the VSLAM frame in the sim's.
+    """
+    if not companion_npz.exists():
+        return None
+    z = np.load(companion_npz)
+    cols = [str(c) for c in z["columns"]]
+    d = z["data"]
+    if d.size == 0:
+        return None
+
+    def col(name: str) -> np.ndarray:
+        return d[:, cols.index(name)]
+
+    t = col("time_usec") * 1e-6
+    idx = np.clip(np.searchsorted(t_truth_s, t), 0, len(t_truth_s) - 1)
+    p_true = pos_truth_ned_m[idx]
+    h_true = -p_true[:, 2]
+    hover = (t >= sc.hover_start_s) & (t < sc.land_at_s)
+    tracking = col("vs_state") == 2
+    h_v = col("h_v")
+    ok = hover & np.isfinite(h_v) & (h_true > 0.2)
+    lam_true = float(np.median(h_v[ok] / h_true[ok])) if ok.any() else float("nan")
+    scale = col("scale")
+    fin = np.isfinite(scale)
+    est = float(scale[fin & hover][-1]) if (fin & hover).any() else float("nan")
+    rel = np.abs(scale / lam_true - 1.0)
+    t_map = float(t[tracking][0]) if tracking.any() else float("nan")
+    bad = np.flatnonzero(~(rel < 0.02) & (t >= t_map)) if math.isfinite(t_map) else []
+    if len(bad) == 0:
+        conv = 0.0
+    elif bad[-1] + 1 < len(t):
+        conv = float(t[bad[-1] + 1] - t_map)
+    else:
+        conv = float("nan")
+    baro = col("baro_alt_m")
+    bias = col("bias_m")
+    bok = hover & np.isfinite(baro)
+    b_true = float(np.mean(baro[bok] - h_true[bok])) if bok.any() else float("nan")
+    b_est = float(bias[fin & hover][-1]) if (fin & hover).any() else float("nan")
+    sent = col("vision_sent") > 0
+    vpe = np.column_stack([col("vpe_x"), col("vpe_y"), col("vpe_z")])
+    vm = hover & sent
+    offset = (p_true[vm] - vpe[vm]).mean(axis=0) if vm.any() else np.zeros(3)
+    after = t >= t_map if math.isfinite(t_map) else np.zeros(len(t), bool)
+    period = float(np.median(np.diff(t))) if len(t) > 1 else float("nan")
+    qual = col("vs_qual")
+    span = float(t[after][-1] - t[after][0]) if after.sum() > 1 else float("nan")
+    return {
+        "scale": {"true": lam_true, "estimate": est,
+                  "error_pct": 100.0 * abs(est / lam_true - 1.0), "converged_after_s": conv,
+                  "initialised_at_s": t_map},
+        "pressure_bias": {"true_m": b_true, "estimate_m": b_est,
+                          "error_m": abs(b_est - b_true)},
+        "vslam": {"rate_hz": float(after.sum() / span) if span > 0 else float("nan"),
+                  "lost_s": float(np.sum(after & (qual == 2)) * period),
+                  "keyframes_max": int(np.max(col("keyframes"))),
+                  "vision_sent": int(sent.sum()), "frames": len(t),
+                  "track_ms_median": 1e3 * float(np.median(col("track_s"))),
+                  "track_ms_p99": 1e3 * float(np.percentile(col("track_s"), 99))},
+        "frame_offset_m": [float(c) for c in offset],
+    }
+
+
+def build_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_time_s: float,
+                 companion_npz: Path | None = None) -> dict[str, Any]:
     """Everything ``report.json`` holds (see the README for the fields)."""
     z = np.load(truth_npz)
     data = z["data"]
@@ -149,8 +222,14 @@ def build_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_ti
     on_ground = data[:, 11]
     sp = read_setpoints(tlog)
     cmd = sp.at(t) if sp.t_s.size else np.full_like(pos, np.nan)
-    err = pos - cmd
     hm = hover_mask(t, sc)
+    cam = camera_metrics(companion_npz, t, pos, sc) if companion_npz is not None else None
+    if cam is not None:
+        # The camera's frame is anchored where VSLAM was initialised (the first keyframe
+        # and the autopilot's estimate then), not at the sim's origin: express the truth
+        # in it before comparing with the commands.
+        pos = pos - np.asarray(cam["frame_offset_m"])
+    err = pos - cmd
     hover = {a: _rms(err[hm, i]) for i, a in enumerate(AXES)}
     hover["xy"] = _rms(np.concatenate([err[hm, 0], err[hm, 1]]))
     sim_wall = float(z["wall_s"]) if "wall_s" in z else wall_time_s
@@ -174,8 +253,10 @@ def build_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_ti
         "stop_reason": str(z["stop_reason"]) if "stop_reason" in z else "",
         "tlog": str(tlog),
         "mavlink_hil_parse_errors": int(z["parse_errors"]) if "parse_errors" in z else 0,
+        **(cam or {}),
     }
 
 
-__all__ = ["build_report", "read_setpoints", "hover_mask", "disturbance_metrics", "crashed",
+__all__ = ["build_report", "camera_metrics", "read_setpoints", "hover_mask",
+           "disturbance_metrics", "crashed",
            "mavlink"]

@@ -53,6 +53,7 @@ class Scenario:
     arm_at_s: float = 2.0
     settle_s: float = 8.0
     land_timeout_s: float = 30.0
+    init_s: float = 0.0  # extra time before the hover for VSLAM initialisation (camera runs)
     wind: WindConfig = field(default_factory=WindConfig)
     timeline: tuple[Disturbance, ...] = ()
     description: str = ""
@@ -66,7 +67,7 @@ class Scenario:
     @property
     def hover_start_s(self) -> float:
         """Sim time at which the hover phase starts [s]."""
-        return self.takeoff_at_s + self.settle_s
+        return self.takeoff_at_s + self.settle_s + self.init_s
 
     @property
     def land_at_s(self) -> float:
@@ -78,12 +79,14 @@ class Scenario:
         """Hard end of the run [s]."""
         return self.land_at_s + self.land_timeout_s
 
-    def with_overrides(self, seed: int | None = None, airframe: str | None = None) -> Scenario:
-        """Copy with the command line's ``--seed`` / ``--airframe`` applied."""
+    def with_overrides(self, seed: int | None = None, airframe: str | None = None,
+                       init_s: float | None = None) -> Scenario:
+        """Copy with the command line's ``--seed`` / ``--airframe`` / ``--init-s`` applied."""
         return replace(
             self,
             seed=self.seed if seed is None else seed,
             airframe=self.airframe if airframe is None else airframe,
+            init_s=self.init_s if init_s is None else init_s,
         )
 
 
