@@ -37,13 +37,14 @@ paper's form a poor initial pair or a glitch can push ``lambda`` through zero, a
 drifts; a scale step stretches the map at fixed metric height, i.e. moves ``m`` and ``w``
 with ``mu`` (the process noise acts along ``[m, w, 1, 0]``). (2) Hover consistency. In
 hover the scale is not observable: eq. 5 and 6 fix ``lambda p_z`` and ``p_z + b``, not each
-term. Measured on a 60 s noisy hover (1 cm vision at 10 Hz, 0.1 m pressure at 50 Hz), an
+term. Measured on 60 s noisy hovers (1 cm vision at 10 Hz, 0.1 m pressure at 50 Hz), an
 EKF on ``[p_z, v_z, ln(lambda), b]`` (``h_v = p_z exp(mu)``, nonlinear in the precise
 measurement) drifted to -4 .. -28 % scale error while reporting a 5 % std: each vision
 update, linearised at a slightly different point, adds spurious information along the
 unobservable direction. With the precise measurement linear (``h_v = m``) and the
-nonlinearity moved to the 10x noisier pressure, the same hovers end at -1 .. +11 % with a
-reported 9-10 % std (consistent) and moving flights converge as fast.
+nonlinearity moved to the 10x noisier pressure, the same hovers keep the error of their
+initial pair (no drift), within 2 sigma of the reported 9-12 % std, and moving flights
+converge as fast.
 
 Outputs are metric: ``height = m exp(-mu)``, ``climb = w exp(-mu)``, ``scale = exp(mu)``,
 with variances by the delta method (``scale_var = lambda^2 var(mu)``, so
@@ -58,12 +59,19 @@ kinematics): ``m += w dt + lambda a dt^2 / 2``, ``w += lambda a dt``; Jacobian
 
 Outlier gate: each innovation ``y`` with variance ``S = H P H^T + R`` is accepted only if
 the normalised innovation squared ``NIS = y^2 / S`` is at most ``gate_nis`` (chi-square with
-1 degree of freedom: 9.0 is the 3-sigma gate, 99.73 % of good measurements pass). After
-``rejects_before_reset`` rejections of one kind in a row the filter concludes that its own
-state, not the sensor, is wrong (a bad initial pair, a VSLAM jump, a pressure step) and
-re-initialises from the next gated measurement of that kind: vision sets ``m = h_v`` and
-widens the scale to ``reinit_log_scale_std`` (uncorrelated), so that the next vertical
-motion re-estimates it; pressure sets ``b = h_p - p_z``. Both use the linearised covariance.
+1 degree of freedom: 9.0 is the 3-sigma gate, 99.73 % of good measurements pass). A
+pressure update that would move ``mu`` by more than ``_IEKF_MIN_STEP`` or fails the gate is
+iterated (IEKF) and gated on its MAP cost instead (see ``_apply_measurement``).
+
+After ``rejects_before_reset`` rejections of one kind in a row the filter concludes that its
+own state, not the sensor, is wrong (a bad initial pair, a VSLAM jump, a pressure step) and
+re-initialises from the next gated measurement of that kind (``_reinit_from``): vision sets
+``m = h_v`` and widens ln(lambda) to ``reinit_log_scale_std``, so that the next vertical
+motion re-estimates the scale; pressure with a converged scale takes it for a pressure step
+and sets ``b = h_p - p_z``; pressure with an unconverged scale suspects the scale and sets
+``lambda = m / (h_p - b)``. Each uses the linearised covariance of its formula. Measured
+from initial pairs wrong by 0.1x .. 10x (map height or baro climb), the scale is back
+within 1 % after 8 s of +-0.3 m climbs.
 
 Delays and asynchrony: the filter keeps a time-ordered log of every input (IMU samples,
 measurements, initialise and scale-reset events) over the last ``history_s`` with the state
@@ -73,11 +81,12 @@ measurements by re-propagation). The result depends only on the inputs and their
 timestamps, not on their arrival order. An IMU sample ``predict(t, a)`` integrates ``a``
 over ``(t_prev, t]``; a measurement stamped inside that interval is applied at its exact
 time, reached with that sample's ``a``. Events with the same timestamp are ordered IMU,
-pressure, vision, scale reset, initialise (then by arrival): a reset or an initialisation
-takes effect after the measurements of its instant, so a vision height stamped at or
-before a reset belongs to the old map and one stamped after it to the new. A measurement older than
-``history_s`` (or than the oldest logged input), or later than the newest IMU sample, is
-refused with a reason.
+pressure, vision, then scale resets and initialisations in the order they were called: a
+reset or an initialisation takes effect after the measurements of its instant, so a
+vision height stamped at or before a reset belongs to the old map and one stamped after
+it to the new. A measurement
+older than ``history_s`` (or than the oldest logged input), or later than the newest IMU
+sample, is refused with a reason.
 
 Initialisation (Sec. IV-B/IV-C): the VSLAM origin is the first keyframe; the second view is
 taken after a climb. :meth:`ScaleEkf.initialise` takes the map height of the second view
@@ -104,8 +113,10 @@ from dataclasses import dataclass
 
 GRAVITY_MPS2 = 9.80665
 
-# event kinds; the value is also the tie-break rank for equal timestamps
+# event kinds; for IMU and measurements the value is also the tie-break rank at equal
+# timestamps; resets and initialisations share one rank after them (then by arrival)
 _IMU, _PRESSURE, _VISION, _RESET_SCALE, _INIT = 0, 1, 2, 3, 4
+_RANK_STATE_EVENT = 3
 # outcome of a logged measurement
 _NONE, _ACCEPTED, _REJECTED, _REFUSED, _REINIT = 0, 1, 2, 3, 4
 _IEKF_ITERATIONS = 8
@@ -152,7 +163,7 @@ class ScaleEkfParams:
     gate_nis: outlier gate on the normalised innovation squared [-] (chi-square, 1 dof;
         9.0 = 3 sigma; math.inf disables gating).
     rejects_before_reset: gated measurements of one kind in a row after which the next
-        gated one re-initialises m and widens lambda (vision) or resets b (pressure) [count].
+        gated one re-initialises the state from it (see the module docstring) [count].
     reinit_log_scale_std: std of ln(lambda) after such a vision re-initialisation [-]
         (1.5: a factor 4.5 either way at 1 sigma; the scale is then all but unknown).
     history_s: length of the input log for delayed measurements [s].
@@ -390,10 +401,13 @@ class ScaleEkf:
                              f"{self._t_imu}")
         if not math.isfinite(a):
             raise ValueError(f"predict: acceleration is not finite ({a!r})")
-        self._t_imu = t
         log = self._log
-        if log and log[-1].time >= t:
-            # only when initialise came before the first IMU sample: keep the order
+        if log and log[-1].time > t:
+            raise ValueError(f"predict: time_usec {t} before an event already logged "
+                             f"({log[-1].time})")
+        self._t_imu = t
+        if log and log[-1].time == t:
+            # initialise came before the first IMU sample, at this time: keep the order
             self._insert(_Event((t, _IMU, 0), _IMU, t, a))
         else:
             self._propagate(t, a)
@@ -435,7 +449,7 @@ class ScaleEkf:
         if not hv / climb > 0.0:
             return UpdateResult(False, math.nan, math.nan,
                                 "refused: map height and climb have opposite signs")
-        key = (t, _INIT, self._seq + 1)
+        key = (t, _RANK_STATE_EVENT, self._seq + 1)
         if self._log:
             why = self._check_time(key)
             if why:
@@ -454,17 +468,24 @@ class ScaleEkf:
             return
         t = self._log[-1].time
         self._seq += 1
-        self._insert(_Event((t, _RESET_SCALE, self._seq), _RESET_SCALE, t, 0.0))
+        self._insert(_Event((t, _RANK_STATE_EVENT, self._seq), _RESET_SCALE, t, 0.0))
 
     # -- internals ------------------------------------------------------------------------
     def _check_time(self, key: tuple[int, int, int]) -> str:
         """Why an event with ``key`` cannot be logged ("" if it can)."""
         t = key[0]
         log = self._log
-        newest = self._t_imu if self._t_imu is not None else log[-1].time
+        if self._t_imu is None:
+            # before the first IMU sample only initialise is logged, in time order
+            if key[1] != _RANK_STATE_EVENT:
+                return "refused: no IMU input yet"
+            if t < log[-1].time:
+                return "refused: before an event already logged"
+            return ""
+        newest = self._t_imu
         if t > newest:
             return f"refused: in the future ({t - newest} us after the newest input)"
-        if self._t_imu is not None and (t < newest - self._hist_usec or key < log[0].key):
+        if t < newest - self._hist_usec or key < log[0].key:
             return f"refused: older than the history ({newest - t} us before the newest input)"
         return ""
 
@@ -473,7 +494,7 @@ class ScaleEkf:
         why = "refused: not finite" if not math.isfinite(z) else ""
         key = (t, kind, self._seq + 1)
         if not why:
-            why = self._check_time(key) if self._log else "refused: no input yet"
+            why = self._check_time(key) if self._log else "refused: no IMU input yet"
         if why:
             self._counts[ci + 2] += 1
             return UpdateResult(False, math.nan, math.nan, why)

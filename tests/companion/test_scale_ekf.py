@@ -369,7 +369,7 @@ def test_random_delays_and_jitter_give_the_in_order_result(data):
 
 def test_refuses_too_old_future_and_non_finite_measurements():
     ekf = ScaleEkf(ScaleEkfParams(history_s=1.0))
-    assert ekf.update_pressure(0, 1.0).reason == "refused: no input yet"
+    assert ekf.update_pressure(0, 1.0).reason == "refused: no IMU input yet"
     flight = make_flight(1.0, 3, duration_s=2.0)
     fly(ekf, flight)
     now = flight.imu[-1][0]
@@ -427,6 +427,17 @@ def test_predict_rejects_time_going_backwards_and_non_finite_input():
     for t, a in [(10_000, 0.0), (5_000, 0.0), (20_000, math.nan)]:
         with pytest.raises(ValueError):
             ekf.predict(t, a)
+    ekf = ScaleEkf()                              # initialise before any IMU sample
+    assert ekf.initialise(50_000, 1.0, 2.7, 1.7).accepted
+    assert ekf.update_vision(50_000, 1.0).reason == "refused: no IMU input yet"
+    assert not ekf.initialise(40_000, 1.0, 2.7, 1.7).accepted
+    with pytest.raises(ValueError):
+        ekf.predict(40_000, 0.0)
+    ekf.predict(50_000, 0.0)                      # the same instant: IMU first, then init
+    ekf.predict(60_000, 1.0)
+    s = ekf.state()
+    assert s.initialised and s.time_usec == 60_000
+    assert s.climb_mps == pytest.approx(0.01) and s.height_m == pytest.approx(1.00005)
 
 
 # -- observability --------------------------------------------------------------------------
@@ -537,3 +548,23 @@ def test_pressure_step_with_a_converged_scale_resets_the_bias_and_keeps_the_scal
     assert s1.bias_m == pytest.approx(flight.bias_m + 3.0, abs=0.1)
     assert s1.scale == pytest.approx(s0.scale, rel=1e-3)
     assert s1.converged
+
+
+@pytest.mark.parametrize("calls, initialised", [
+    (("reset", "init"), True),         # re-initialisation right after a VSLAM reset
+    (("init", "reset"), False),        # a reset after an initialisation undoes it
+    (("reset", "init", "reset"), False),
+])
+def test_resets_and_initialisations_at_one_instant_apply_in_call_order(calls, initialised):
+    ekf = ScaleEkf(matched_params(1.0))
+    fly(ekf, make_flight(1.0, 6, duration_s=1.0))
+    t = ekf.state().time_usec
+    for c in calls:
+        if c == "reset":
+            ekf.reset_scale()
+        else:
+            assert ekf.initialise(t, 1.0, 2.7, 1.7).accepted
+    assert ekf.state().initialised is initialised
+    # a delayed measurement from before the instant replays through both, order kept
+    assert ekf.update_pressure(t - 30_000, 2.7).accepted
+    assert ekf.state().initialised is initialised
