@@ -1,0 +1,5 @@
+"""``python -m companion``."""
+
+from companion.daemon import main
+
+raise SystemExit(main())

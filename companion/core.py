@@ -1,0 +1,510 @@
+"""The companion's pure core: tracker + scale EKF + map alignment + init + navigator (no I/O).
+
+The shell (:mod:`companion.daemon`) feeds it the autopilot's telemetry (``on_*``, stamped
+on the autopilot's clock) and camera frames (:meth:`CompanionCore.process_frame`, stamped
+with the exposure time on the same clock) and sends what it returns. Data flow per frame:
+
+1. inputs up to the frame's exposure time go into the scale EKF in time order (paper eq. 1:
+   the IMU's specific force rotated by the autopilot's attitude; eq. 6: pressure height);
+2. the VSLAM initialisation procedure (:mod:`companion.init_procedure`) may start or finish
+   the tracker's two-view initialisation on this frame;
+3. the tracker tracks the frame; when tracking is good the VSLAM height goes into the EKF
+   (eq. 5) and the metric position ``p_v / lambda`` in NED (eq. 7, see
+   :mod:`companion.alignment`) becomes a VISION_POSITION_ESTIMATE with the frame's exposure
+   time, a covariance from the tracker and the scale, and the reset counter;
+4. the navigator gives the OFFBOARD setpoint (height-only while initialising).
+
+When tracking is poor or lost nothing is sent (the autopilot's observer coasts on the IMU)
+and the core says so once per change (``texts``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.alignment import MapAlignment, rot_to_euler
+from companion.init_procedure import InitAction, InitParams, InitPhase, InitProcedure
+from companion.navigator import Navigator, Setpoint, Waypoint
+from companion.protocol import VS_QUAL_CODES, VS_STATE_CODES
+from companion.scale_ekf import ScaleEkf, ScaleEkfParams, ScaleEkfState, vertical_accel_up_mps2
+from vision.camera import CameraModel
+from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality, TrackResult
+
+NAN = float("nan")
+Vec3 = tuple[float, float, float]
+
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+
+
+def pressure_altitude_m(pressure_hpa: float) -> float:
+    """ISA pressure altitude [m] of a static pressure [hPa]."""
+    return 44330.77 * (1.0 - (pressure_hpa / 1013.25) ** 0.190263)
+
+
+@dataclass(frozen=True)
+class CompanionParams:
+    """Tuning of the companion core.
+
+    lost_stop_s: tracking lost this long in flight: stop streaming setpoints [s].
+    ground_clearance_m: the camera's height above the ground where the autopilot's height
+        is zero (the arming point: the landing gear's height) [m].
+    min_init_height_m: VSLAM init only above this height [m] (the vehicle must fly).
+    acceptance_m: waypoint acceptance radius [m].
+    history_s: how much autopilot telemetry is kept for lookups [s].
+    """
+
+    init: InitParams = field(default_factory=InitParams)
+    # 5 s of history: the whole init climb is replayed once the map exists (below)
+    ekf: ScaleEkfParams = field(default_factory=lambda: ScaleEkfParams(
+        history_s=5.0, accel_noise_mps2_per_sqrthz=0.01))
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    lost_stop_s: float = 2.0
+    ground_clearance_m: float = 0.10  # camera height above the ground at the arming point
+    min_init_height_m: float = 0.3
+    acceptance_m: float = 0.15
+    history_s: float = 3.0
+
+
+@dataclass(frozen=True)
+class VisionEstimate:
+    """One VISION_POSITION_ESTIMATE: exposure time [us], position [m, NED], roll, pitch,
+    yaw [rad], the 21-element upper-triangle covariance (row-major; x y z roll pitch yaw)
+    and the reset counter."""
+
+    time_usec: int
+    pos_ned_m: Vec3
+    rpy_rad: Vec3
+    covariance: tuple[float, ...]
+    reset_counter: int
+
+
+@dataclass(frozen=True)
+class FrameOutput:
+    """What the shell sends for one frame."""
+
+    time_usec: int
+    track: TrackResult
+    vision: VisionEstimate | None
+    setpoint: Setpoint | None
+    request_offboard: bool
+    texts: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """A command's MAV_RESULT and the reason in words."""
+
+    result: int
+    text: str
+
+    @property
+    def ok(self) -> bool:
+        """True when accepted."""
+        return self.result == MAV_RESULT_ACCEPTED
+
+
+class _Series:
+    """Time-stamped samples in time order, with a bounded history."""
+
+    def __init__(self, history_usec: int) -> None:
+        self.t: deque[int] = deque()
+        self.v: deque[object] = deque()
+        self.history_usec = history_usec
+
+    def add(self, t_usec: int, value: object) -> None:
+        if self.t and t_usec < self.t[-1]:
+            return  # out of order (a late duplicate): keep the series monotonic
+        self.t.append(t_usec)
+        self.v.append(value)
+        while self.t and self.t[0] < t_usec - self.history_usec:
+            self.t.popleft()
+            self.v.popleft()
+
+    def at(self, t_usec: int) -> object | None:
+        """The latest sample at or before ``t_usec`` (None if there is none)."""
+        i = bisect.bisect_right(self.t, t_usec) - 1
+        return self.v[i] if i >= 0 else None
+
+    @property
+    def last_t(self) -> int:
+        return self.t[-1] if self.t else -1
+
+
+def _cov21(c: np.ndarray) -> tuple[float, ...]:
+    out = []
+    for i in range(6):
+        for j in range(i, 6):
+            out.append(float(c[i, j]))
+    return tuple(out)
+
+
+class CompanionCore:
+    """See the module docstring. ``threaded_mapper``: run the mapper in its own thread (real
+    time) or inline (lockstep SITL: repeatable)."""
+
+    def __init__(self, camera: CameraModel, params: CompanionParams | None = None,
+                 threaded_mapper: bool = True, seed: int = 0) -> None:
+        self.p = params if params is not None else CompanionParams()
+        self.tracker = Tracker(camera, self.p.tracker, threaded_mapper=threaded_mapper,
+                               seed=seed)
+        self.ekf = ScaleEkf(self.p.ekf)
+        self.init = InitProcedure(self.p.init)
+        self.nav = Navigator(self.p.acceptance_m)
+        h = int(self.p.history_s * 1e6)
+        self._att = _Series(h)
+        self._local = _Series(h)
+        self._baro = _Series(h)
+        self._pending: list[tuple[int, int, float]] = []  # (t, kind 0 imu / 1 baro, value)
+        self._q_last: tuple[float, float, float, float] | None = None
+        self.armed = False
+        self.accel_bias_up_mps2 = 0.0
+        self._rest_n = 0
+        self.custom_mode = 0
+        self.align: MapAlignment | None = None
+        self.reset_counter = 0
+        self._maps = 0
+        self._first: tuple[int, float] | None = None  # (t, autopilot height) at first view
+        self._pending_cmd: list[tuple[str, float]] = []
+        self._lost_since_usec: int | None = None
+        self._last_quality: TrackingQuality | None = None
+        self._last_frame_usec: int | None = None
+        self._frame_times: deque[int] = deque(maxlen=40)
+        self.last_track: TrackResult | None = None
+        self.last_vision: VisionEstimate | None = None
+        self.sent = 0
+        self.lost_s = 0.0
+        self._hold_after_init = False
+        self.last_h_v = NAN
+        self._offboard_asked = 0
+
+    def close(self) -> None:
+        """Stop the mapper thread."""
+        self.tracker.close()
+
+    # ------------------------------------------------------------------ autopilot inputs
+    def on_imu(self, time_usec: int, accel_frd_mps2: Vec3) -> None:
+        """HIGHRES_IMU specific force [m/s^2, body FRD]; queued for the EKF (eq. 1)."""
+        q = self._att.at(time_usec)
+        if q is None:
+            return
+        a_up = vertical_accel_up_mps2(q, accel_frd_mps2)  # type: ignore[arg-type]
+        if not self.armed:
+            # At rest on the ground the vertical acceleration is zero: what the IMU reads is
+            # its bias, which the EKF (paper eq. 3) does not model and would integrate.
+            self._rest_n += 1
+            self.accel_bias_up_mps2 += (a_up - self.accel_bias_up_mps2) / self._rest_n
+        self._pending.append((time_usec, 0, a_up - self.accel_bias_up_mps2))
+
+    def on_attitude(self, time_usec: int, q_wxyz: tuple[float, float, float, float]) -> None:
+        """ATTITUDE_QUATERNION, body to NED [w, x, y, z]."""
+        self._att.add(time_usec, q_wxyz)
+
+    def on_pressure(self, time_usec: int, pressure_hpa: float) -> None:
+        """SCALED_PRESSURE absolute pressure [hPa]; queued for the EKF (eq. 6)."""
+        if not (math.isfinite(pressure_hpa) and 100.0 < pressure_hpa < 1200.0):
+            return
+        alt = pressure_altitude_m(pressure_hpa)
+        self._baro.add(time_usec, alt)
+        self._pending.append((time_usec, 1, alt))
+
+    def on_local_position(self, time_usec: int, pos_ned_m: Vec3, vel_ned_mps: Vec3) -> None:
+        """LOCAL_POSITION_NED: the autopilot's estimate (the new map's origin, the height)."""
+        self._local.add(time_usec, (pos_ned_m, vel_ned_mps))
+
+    def on_heartbeat(self, armed: bool, custom_mode: int) -> None:
+        """The autopilot's HEARTBEAT."""
+        self.armed = armed
+        self.custom_mode = custom_mode
+
+    @property
+    def offboard(self) -> bool:
+        """True when the autopilot is in OFFBOARD (PX4 main mode 6)."""
+        return (self.custom_mode >> 16) & 0xFF == 6
+
+    def latest_input_usec(self) -> int:
+        """Time of the newest IMU sample queued or used [us] (-1: none)."""
+        return max((t for t, k, _ in self._pending if k == 0), default=self._ekf_t)
+
+    _ekf_t = -1
+
+    def _feed_ekf(self, until_usec: int) -> None:
+        """Inputs up to ``until_usec`` into the EKF in time order; later ones stay queued."""
+        pend = self._pending
+        if not pend:
+            return
+        pend.sort(key=lambda e: (e[0], e[1]))
+        k = bisect.bisect_right(pend, (until_usec, 2, math.inf))
+        now, pend[:] = pend[:k], pend[k:]
+        ekf = self.ekf
+        for t, kind, v in now:
+            if kind == 0:
+                if t > self._ekf_t:
+                    ekf.predict(t, v)
+                    self._ekf_t = t
+            elif self._ekf_t >= 0:
+                ekf.update_pressure(min(t, self._ekf_t), v)
+
+    def _height_up_at(self, t_usec: int) -> float:
+        s = self._local.at(t_usec)
+        return -s[0][2] if s is not None else NAN  # type: ignore[index]
+
+    def _pos_at(self, t_usec: int) -> np.ndarray | None:
+        s = self._local.at(t_usec)
+        return np.array(s[0]) if s is not None else None  # type: ignore[index]
+
+    # ------------------------------------------------------------------ commands
+    def command_init(self, climb_m: float = NAN) -> CommandOutcome:
+        """VSLAM init from the ground: checked now, carried out from the next frame."""
+        if self.init.active or any(c == "init" for c, _ in self._pending_cmd):
+            return CommandOutcome(MAV_RESULT_DENIED, "VSLAM init denied: already initialising")
+        h = self._height_up_at(self._local.last_t)
+        if not self.armed or not (h >= self.p.min_init_height_m):
+            return CommandOutcome(MAV_RESULT_DENIED, "VSLAM init denied: not flying "
+                                  f"(armed {self.armed}, height {h:.2f} m)")
+        self._pending_cmd.append(("init", climb_m))
+        return CommandOutcome(MAV_RESULT_ACCEPTED, "VSLAM init accepted")
+
+    def command_reset(self) -> CommandOutcome:
+        """VSLAM reset: drop the map and the scale; re-initialise at once when flying."""
+        self._pending_cmd.append(("reset", NAN))
+        return CommandOutcome(MAV_RESULT_ACCEPTED, "VSLAM reset accepted")
+
+    def command_waypoints(self, waypoints: list[Waypoint]) -> CommandOutcome:
+        """Upload a waypoint list (local NED)."""
+        self.nav.upload(waypoints)
+        return CommandOutcome(MAV_RESULT_ACCEPTED, f"{len(waypoints)} waypoints uploaded")
+
+    def command_start(self) -> CommandOutcome:
+        """Fly the uploaded waypoints."""
+        why = self.nav.start()
+        if why:
+            return CommandOutcome(MAV_RESULT_DENIED, f"Mission denied: {why}")
+        return CommandOutcome(MAV_RESULT_ACCEPTED, "mission started")
+
+    def command_stop(self) -> CommandOutcome:
+        """Stop streaming setpoints (the autopilot then holds)."""
+        self.nav.stop()
+        return CommandOutcome(MAV_RESULT_ACCEPTED, "setpoint stream stopped")
+
+    def apply_commands(self, t_usec: int) -> list[str]:
+        """Carry out the commands received since the last call, as of ``t_usec`` (the
+        shell calls this at a repeatable point: a lockstep wake-up, or before a frame);
+        returns what to say."""
+        texts: list[str] = []
+        self._apply_commands(t_usec, texts)
+        return texts
+
+    def _apply_commands(self, t_usec: int, texts: list[str]) -> None:
+        for kind, arg in self._pending_cmd:
+            if kind == "reset":
+                self._reset(texts)
+                h = self._height_up_at(t_usec)
+                if self.armed and h >= self.p.min_init_height_m:
+                    self._start_init(t_usec, h, self.p.init.climb_m, texts)
+            elif kind == "init":
+                if self.tracker.state in (TrackerState.TRACKING, TrackerState.LOST):
+                    self._reset(texts)
+                self._start_init(t_usec, self._height_up_at(t_usec), arg, texts)
+        self._pending_cmd.clear()
+
+    def _reset(self, texts: list[str]) -> None:
+        self.tracker.reset()
+        self.ekf.reset_scale()
+        self.align = None
+        self.init.cancel("reset")
+        texts.append("VSLAM reset: map and scale dropped")
+
+    def _start_init(self, t_usec: int, h_up: float, climb_m: float, texts: list[str]) -> None:
+        self._offboard_asked = 0
+        if self.init.start(t_usec, h_up, climb_m):
+            self.nav.hold((NAN, NAN, -h_up))
+            texts.append(f"VSLAM init: {self.init.message}")
+        else:
+            texts.append(f"VSLAM init failed: {self.init.message}")
+
+    # ------------------------------------------------------------------ frames
+    def process_frame(self, time_usec: int, image: np.ndarray) -> FrameOutput:
+        """Track one frame exposed at ``time_usec`` [us, autopilot clock] (see module doc)."""
+        texts: list[str] = []
+        self._feed_ekf(time_usec)
+        dt_s = 0.05 if self._last_frame_usec is None else (time_usec - self._last_frame_usec) * 1e-6
+        self._last_frame_usec = time_usec
+        self._frame_times.append(time_usec)
+        h_up = self._height_up_at(time_usec)
+        request_offboard = False
+        height_sp = NAN
+        finish = False
+        if self.init.active:
+            step = self.init.update(time_usec, h_up)
+            height_sp = step.height_sp_up_m
+            if step.action is InitAction.START:
+                self.tracker.start_initialisation()
+                self._first = (time_usec, h_up)
+                q = self._att.at(time_usec)
+                pos = self._pos_at(time_usec)
+                if q is not None and pos is not None:
+                    self.align = MapAlignment.at_first_keyframe(q, pos)  # type: ignore[arg-type]
+            elif step.action is InitAction.REQUEST_OFFBOARD:
+                # once per attempt (not from the 1 Hz heartbeat's mode, whose arrival
+                # time would make the request time depend on the wall clock)
+                request_offboard = self._offboard_asked != self.init.attempt
+                self._offboard_asked = self.init.attempt
+            finish = step.action is InitAction.FINISH
+            if self.init.phase is InitPhase.FAILED:
+                texts.append(f"VSLAM init failed: {self.init.message}")
+        track = self.tracker.process(image, time_usec)
+        self.last_h_v = NAN
+        if finish:
+            self._finish_init(time_usec, h_up, texts)
+            height_sp = self.init.hover_height_up_m
+        vision = self._vision(time_usec, track, texts)
+        setpoint = self._setpoint(dt_s, time_usec, track, vision, height_sp, texts)
+        self.last_track = track
+        return FrameOutput(time_usec, track, vision, setpoint, request_offboard, tuple(texts))
+
+    def _finish_init(self, t_usec: int, h_up: float, texts: list[str]) -> None:
+        res = self.tracker.finish_initialisation()
+        pose = self.tracker.pose_cam_map
+        if not res.success or pose is None or self.align is None or self._first is None:
+            self.init.finished(t_usec, False, res.message)
+            texts.append(f"VSLAM init: two-view map failed ({res.message})")
+            return
+        pts = self.tracker.tracked().positions_map
+        h_v = self.align.height_above_ground_map(pose.centre, pts)
+        t0, h0_up = self._first
+        h_v0 = self.align.height_above_ground_map(np.zeros(3), pts)  # the first view
+        p_z0 = h0_up + self.p.ground_clearance_m  # metric height above the ground
+        hp0 = self._baro.at(t0)
+        if hp0 is None or not (math.isfinite(p_z0) and math.isfinite(h_v) and
+                               math.isfinite(h_v0)):
+            self.init.finished(t_usec, False, "no pressure or map height")
+            return
+        # The first height pair (h_v, p_z) at the first view: p_z from the autopilot's
+        # baro-aided height above the arming point (smoother than one raw reading), b from
+        # the raw pressure altitude. Then the second view's map height, so the EKF replays
+        # the whole climb between them (accelerometers, pressure): the climb is what makes
+        # the scale observable (Sec. IV-C).
+        out = self.ekf.initialise(t0, h_v0, float(hp0),  # type: ignore[arg-type]
+                                  float(hp0) - p_z0)  # type: ignore[arg-type]
+        if out.accepted:
+            self.ekf.update_vision(min(t_usec, self._ekf_t), h_v)
+        if not out.accepted:
+            self.tracker.reset()
+            self.init.finished(t_usec, False, out.reason)
+            texts.append(f"VSLAM init: scale not initialised ({out.reason})")
+            return
+        self.init.finished(t_usec, True, "")
+        self._hold_after_init = True
+        if self._maps > 0:
+            self.reset_counter += 1
+        self._maps += 1
+        texts.append(f"VSLAM initialised: {res.n_points} points, scale "
+                     f"{self.ekf.state().scale:.3f}")
+
+    def _vision(self, t_usec: int, track: TrackResult, texts: list[str]) -> VisionEstimate | None:
+        q = track.quality
+        if track.state in (TrackerState.TRACKING, TrackerState.LOST) and q != self._last_quality:
+            if q is TrackingQuality.GOOD:
+                texts.append("VSLAM tracking good")
+            else:
+                texts.append(f"VSLAM tracking {q.value}: no vision sent, the autopilot coasts")
+        if track.state in (TrackerState.TRACKING, TrackerState.LOST):
+            self._last_quality = q
+        if q is TrackingQuality.LOST and track.state is not TrackerState.INITIALISING:
+            if self._lost_since_usec is None and self.align is not None:
+                self._lost_since_usec = t_usec
+        else:
+            self._lost_since_usec = None
+        al = self.align
+        if (al is None or q is not TrackingQuality.GOOD or track.state is not TrackerState.TRACKING
+                or self.init.active):
+            return None
+        p_map = track.position_map
+        h_v = al.height_above_ground_map(p_map, self.tracker.tracked().positions_map)
+        if math.isfinite(h_v):
+            self.ekf.update_vision(min(t_usec, max(self._ekf_t, 0)), h_v)
+        self.last_h_v = h_v
+        st = self.ekf.state()
+        if not st.initialised or not (st.scale > 0):
+            return None
+        pos = al.position_ned(p_map, st.scale)
+        r_body = al.attitude_ned(_quat_to_rot(track.q_map_cam_wxyz))
+        cov = np.full((6, 6), NAN)
+        cov[:3, :3] = al.covariance_ned(track.covariance, p_map, st.scale, st.scale_var)
+        rot_cov = al.r_ned_map @ track.covariance[3:, 3:] @ al.r_ned_map.T
+        cov[3:, 3:] = rot_cov
+        cov[:3, 3:] = cov[3:, :3] = 0.0
+        v = VisionEstimate(t_usec, (float(pos[0]), float(pos[1]), float(pos[2])),
+                           rot_to_euler(r_body), _cov21(cov), self.reset_counter)
+        self.last_vision = v
+        self.sent += 1
+        return v
+
+    def _setpoint(self, dt_s: float, t_usec: int, track: TrackResult,
+                  vision: VisionEstimate | None, height_sp_up_m: float,
+                  texts: list[str]) -> Setpoint | None:
+        nav = self.nav
+        if self.init.active:
+            nav.hold((NAN, NAN, -height_sp_up_m))
+            return nav.update(dt_s, (NAN, NAN, NAN))
+        if self._hold_after_init and vision is not None:
+            # map made: hold here, at the hover height the procedure started from
+            self._hold_after_init = False
+            nav.hold((vision.pos_ned_m[0], vision.pos_ned_m[1], -self.init.hover_height_up_m))
+        if (self._lost_since_usec is not None and nav.streaming
+                and (t_usec - self._lost_since_usec) * 1e-6 >= self.p.lost_stop_s):
+            nav.stop()
+            texts.append("VSLAM lost: setpoint stream stopped (the autopilot fails safe)")
+        pos = vision.pos_ned_m if vision is not None else (NAN, NAN, NAN)
+        if vision is None and nav.active:
+            p = self._pos_at(t_usec)
+            pos = tuple(p) if p is not None else pos  # type: ignore[assignment]
+        return nav.update(dt_s, pos)
+
+    # ------------------------------------------------------------------ status
+    def ekf_state(self) -> ScaleEkfState:
+        """The scale EKF's state."""
+        return self.ekf.state()
+
+    def rate_hz(self) -> float:
+        """Frames processed per second over the last 40 frames [Hz]."""
+        ft = self._frame_times
+        if len(ft) < 2 or ft[-1] == ft[0]:
+            return 0.0
+        return (len(ft) - 1) / ((ft[-1] - ft[0]) * 1e-6)
+
+    def named_values(self) -> dict[str, float]:
+        """The NAMED_VALUE_FLOAT status of :mod:`companion.protocol`."""
+        tr = self.last_track
+        st = self.ekf.state()
+        state = self.tracker.state.value
+        qual = -1.0 if tr is None or self.tracker.state is TrackerState.NOT_INITIALISED else float(
+            VS_QUAL_CODES[tr.quality.value])
+        return {
+            "VS_STATE": float(VS_STATE_CODES[state]),
+            "VS_QUAL": qual,
+            "VS_FEAT": float(tr.n_features if tr else 0),
+            "VS_KF": float(tr.n_keyframes if tr else 0),
+            "VS_PTS": float(tr.n_map_points if tr else 0),
+            "VS_RATE": self.rate_hz(),
+            "VS_RESETS": float(self.reset_counter),
+            "EKF_SCALE": st.scale,
+            "EKF_SVAR": st.scale_var,
+            "EKF_BIAS": st.bias_m,
+            "EKF_BVAR": st.bias_var,
+            "EKF_HGT": st.height_m,
+            "EKF_CONV": 1.0 if st.converged else 0.0,
+        }
+
+
+def _quat_to_rot(q: np.ndarray) -> np.ndarray:
+    from companion.alignment import quat_to_rot
+
+    return quat_to_rot(q)

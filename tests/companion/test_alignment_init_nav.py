@@ -1,0 +1,108 @@
+"""Pure companion cores: map-to-NED alignment, the VSLAM init procedure, the navigator."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.alignment import MapAlignment, quat_to_rot
+from companion.init_procedure import InitAction, InitParams, InitPhase, InitProcedure
+from companion.navigator import Navigator, Waypoint
+from vision.camera import R_BODY_CAM
+
+NAN = float("nan")
+
+
+def _yaw_q(yaw_rad):
+    return (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 37.0, 90.0, -150.0])
+def test_a_push_north_maps_to_plus_x_in_ned(yaw_deg):
+    # GIVEN the map fixed at the first keyframe of a level vehicle with some heading
+    q = _yaw_q(math.radians(yaw_deg))
+    al = MapAlignment.at_first_keyframe(q, (1.0, 2.0, -1.5))
+    # WHEN the camera moves 0.1 m north (in the map: the camera frame of that keyframe)
+    r_ned_cam = quat_to_rot(q) @ R_BODY_CAM
+    p_map = r_ned_cam.T @ np.array([0.1, 0.0, 0.0]) * 0.5  # scale 0.5 map units per metre
+    # THEN the NED position moves +x by 0.1 m from the origin
+    pos = al.position_ned(p_map, 0.5)
+    assert pos == pytest.approx([1.1, 2.0, -1.5], abs=1e-12)
+
+
+def test_height_above_ground_and_covariance():
+    al = MapAlignment.at_first_keyframe((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+    # ground points 2 map units below the first view (camera z = down for a level vehicle)
+    pts = np.column_stack([np.linspace(-1, 1, 20), np.zeros(20), np.full(20, 2.0)])
+    assert al.height_above_ground_map(np.zeros(3), pts) == pytest.approx(2.0)
+    assert al.height_above_ground_map(np.array([0, 0, -0.5]), pts) == pytest.approx(2.5)
+    assert math.isnan(al.height_above_ground_map(np.zeros(3), pts[:5]))
+    c = al.covariance_ned(np.eye(6) * 1e-4, np.array([0.0, 0.0, -1.0]), 0.5, 0.01)
+    assert np.all(np.linalg.eigvalsh(c) > 0)
+    assert c[2, 2] > c[0, 0]  # the scale's uncertainty acts along the offset (vertical)
+
+
+def test_init_streams_then_climbs_then_finishes():
+    p = InitParams(climb_m=0.3, stream_s=0.3, settle_band_m=0.03, settle_s=0.3)
+    init = InitProcedure(p)
+    assert init.start(0, 1.4)
+    steps = [init.update(t, 1.4) for t in range(0, 400_000, 100_000)]
+    assert steps[0].action is InitAction.NONE
+    assert any(s.action is InitAction.REQUEST_OFFBOARD for s in steps)
+    assert steps[-1].action is InitAction.START and steps[-1].height_sp_up_m == pytest.approx(1.7)
+    assert init.phase is InitPhase.CLIMB
+    # not settled yet
+    assert init.update(500_000, 1.5).action is InitAction.NONE
+    acts = [init.update(t, 1.69).action for t in range(600_000, 1_100_000, 100_000)]
+    assert acts[-1] is InitAction.FINISH
+    init.finished(1_000_000, True, "")
+    assert init.phase is InitPhase.DONE and not init.active
+    assert init.update(1_100_000, 1.7).height_sp_up_m == pytest.approx(1.4)
+
+
+def test_init_retries_then_fails():
+    init = InitProcedure(InitParams(attempts=2, stream_s=0.0, settle_s=0.0))
+    assert init.start(0, 1.0)
+    assert not init.start(0, 1.0)  # already running
+    assert init.update(100, 1.0).action is InitAction.START
+    assert init.update(200, 1.3).action is InitAction.FINISH
+    init.finished(200, False, "no geometry")
+    assert init.phase is InitPhase.STREAM and init.attempt == 2
+    assert init.update(300, 1.0).action is InitAction.START
+    assert init.update(400, 1.3).action is InitAction.FINISH
+    init.finished(400, False, "no geometry")
+    assert init.phase is InitPhase.FAILED and "2 attempts" in init.message
+
+
+def test_init_refuses_without_height():
+    init = InitProcedure()
+    assert not init.start(0, NAN) and "height" in init.message
+
+
+def test_navigator_flies_waypoints_with_holds_then_holds_the_last():
+    nav = Navigator(acceptance_m=0.1)
+    wps = [Waypoint((1.0, 0.0, -1.4), 0.5), Waypoint((1.0, 1.0, -1.4), 0.0)]
+    nav.upload(wps)
+    assert nav.start() != ""  # not streaming yet
+    nav.hold((0.0, 0.0, -1.4))
+    assert nav.start() == ""
+    assert nav.update(0.05, (0.0, 0.0, -1.4)).pos_ned_m == (1.0, 0.0, -1.4)
+    for _ in range(9):  # at the first waypoint, held 0.45 s: not yet reached
+        nav.update(0.05, (1.0, 0.0, -1.4))
+    assert nav.reached == []
+    nav.update(0.05, (1.0, 0.0, -1.4))
+    assert nav.reached == [0]
+    assert nav.update(0.05, (1.0, 0.5, -1.4)).pos_ned_m == (1.0, 1.0, -1.4)
+    nav.update(0.05, (1.0, 1.0, -1.4))
+    assert nav.reached == [0, 1] and not nav.active
+    assert nav.update(0.05, (1.0, 1.0, -1.4)).pos_ned_m == (1.0, 1.0, -1.4)
+    nav.stop()
+    assert nav.update(0.05, (1.0, 1.0, -1.4)) is None
+
+
+@pytest.mark.parametrize("bad", [(NAN, 0.0, -1.0), (0.0, 0.0, 2e4)])
+def test_waypoint_rejects_bad_positions(bad):
+    with pytest.raises(ValueError, match="waypoint"):
+        Waypoint(bad)
