@@ -39,6 +39,9 @@ NAN = float("nan")
 Vec3 = tuple[float, float, float]
 
 MAV_RESULT_ACCEPTED = 0
+# std of the averaged pressure altitudes of the initial pair [m]: 20+ readings of ~0.1 m
+# noise, plus the sensor's drift between the ground and the first view
+INIT_PRESSURE_STD_M = 0.15
 MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
 
@@ -63,7 +66,8 @@ class CompanionParams:
     init: InitParams = field(default_factory=InitParams)
     # 5 s of history: the whole init climb is replayed once the map exists (below)
     ekf: ScaleEkfParams = field(default_factory=lambda: ScaleEkfParams(
-        history_s=5.0, accel_noise_mps2_per_sqrthz=0.01))
+        history_s=5.0, accel_noise_mps2_per_sqrthz=0.01, vision_noise_map=0.003,
+        converge_rel_std=0.05))
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     lost_stop_s: float = 2.0
     ground_clearance_m: float = 0.10  # camera height above the ground at the arming point
@@ -166,6 +170,8 @@ class CompanionCore:
         self.armed = False
         self.accel_bias_up_mps2 = 0.0
         self._rest_n = 0
+        self.ground_alt_m = 0.0
+        self._ground_n = 0
         self.custom_mode = 0
         self.align: MapAlignment | None = None
         self.reset_counter = 0
@@ -211,6 +217,10 @@ class CompanionCore:
         if not (math.isfinite(pressure_hpa) and 100.0 < pressure_hpa < 1200.0):
             return
         alt = pressure_altitude_m(pressure_hpa)
+        if not self.armed:
+            # the pressure altitude of the ground where the vehicle stands (the arming point)
+            self._ground_n += 1
+            self.ground_alt_m += (alt - self.ground_alt_m) / self._ground_n
         self._baro.add(time_usec, alt)
         self._pending.append((time_usec, 1, alt))
 
@@ -250,6 +260,14 @@ class CompanionCore:
                     self._ekf_t = t
             elif self._ekf_t >= 0:
                 ekf.update_pressure(min(t, self._ekf_t), v)
+
+    def _baro_mean(self, t_usec: int, span_s: float) -> float:
+        """Mean pressure altitude [m] over ``span_s`` up to ``t_usec`` (NaN if none)."""
+        b = self._baro
+        lo = bisect.bisect_left(b.t, t_usec - int(span_s * 1e6))
+        hi = bisect.bisect_right(b.t, t_usec)
+        vals = [float(b.v[i]) for i in range(lo, hi)]  # type: ignore[arg-type]
+        return sum(vals) / len(vals) if vals else NAN
 
     def _height_up_at(self, t_usec: int) -> float:
         s = self._local.at(t_usec)
@@ -380,19 +398,22 @@ class CompanionCore:
         h_v = self.align.height_above_ground_map(pose.centre, pts)
         t0, h0_up = self._first
         h_v0 = self.align.height_above_ground_map(np.zeros(3), pts)  # the first view
-        p_z0 = h0_up + self.p.ground_clearance_m  # metric height above the ground
-        hp0 = self._baro.at(t0)
-        if hp0 is None or not (math.isfinite(p_z0) and math.isfinite(h_v) and
-                               math.isfinite(h_v0)):
+        hp0 = self._baro_mean(t0, 0.4)
+        if self._ground_n > 0:
+            # the ground plane's pressure altitude: measured where the vehicle stood
+            b0 = self.ground_alt_m - self.p.ground_clearance_m
+        else:
+            b0 = hp0 - (h0_up + self.p.ground_clearance_m)
+        p_z0 = hp0 - b0  # metric height of the first view above the ground
+        if not all(math.isfinite(v) for v in (p_z0, h_v, h_v0)):
             self.init.finished(t_usec, False, "no pressure or map height")
             return
-        # The first height pair (h_v, p_z) at the first view: p_z from the autopilot's
-        # baro-aided height above the arming point (smoother than one raw reading), b from
-        # the raw pressure altitude. Then the second view's map height, so the EKF replays
-        # the whole climb between them (accelerometers, pressure): the climb is what makes
-        # the scale observable (Sec. IV-C).
-        out = self.ekf.initialise(t0, h_v0, float(hp0),  # type: ignore[arg-type]
-                                  float(hp0) - p_z0)  # type: ignore[arg-type]
+        # The first height pair (h_v, p_z) at the first view, with b the ground's pressure
+        # altitude and h_p averaged over 0.4 s (one reading is ~10 cm noisy); then the
+        # second view's map height, so the EKF replays the whole climb between them
+        # (accelerometers, pressure): the climb is what makes the scale observable
+        # (Sec. IV-C).
+        out = self.ekf.initialise(t0, h_v0, hp0, b0, pressure_std_m=INIT_PRESSURE_STD_M)
         if out.accepted:
             self.ekf.update_vision(min(t_usec, self._ekf_t), h_v)
         if not out.accepted:

@@ -111,6 +111,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 GRAVITY_MPS2 = 9.80665
 
 # event kinds; for IMU and measurements the value is also the tie-break rank at equal
@@ -171,6 +173,8 @@ class ScaleEkfParams:
     converge_travel_m: vertical travel since the last scale (re)init needed before
         convergence can be reported [m].
     travel_deadband_m: height step below which motion is not counted as travel [m].
+    observable_climb_mps: below this climb rate [m/s] the pressure update leaves lambda
+        alone (Schmidt-considered: hover makes it unobservable, see _schmidt_pressure).
     scale_min: lower clamp of lambda [map units / m].
     scale_max: upper clamp of lambda [map units / m].
     """
@@ -190,6 +194,7 @@ class ScaleEkfParams:
     converge_rel_std: float = 0.01
     converge_travel_m: float = 0.5
     travel_deadband_m: float = 0.1
+    observable_climb_mps: float = 0.1
     scale_min: float = 1e-6
     scale_max: float = 1e6
 
@@ -285,16 +290,17 @@ class MeasurementCounts:
 class _Event:
     """One logged input and the filter snapshot just after it."""
 
-    __slots__ = ("key", "kind", "time", "v0", "v1", "v2", "snap", "outcome")
+    __slots__ = ("key", "kind", "time", "v0", "v1", "v2", "v3", "snap", "outcome")
 
     def __init__(self, key: tuple[int, int, int], kind: int, time_usec: int,
-                 v0: float, v1: float = 0.0, v2: float = 0.0) -> None:
+                 v0: float, v1: float = 0.0, v2: float = 0.0, v3: float = math.nan) -> None:
         self.key = key
         self.kind = kind
         self.time = time_usec
         self.v0 = v0
         self.v1 = v1
         self.v2 = v2
+        self.v3 = v3
         self.snap: tuple = ()
         self.outcome = _NONE
 
@@ -427,8 +433,11 @@ class ScaleEkf:
         return self._measure(_VISION, int(time_usec), float(h_v_map))
 
     def initialise(self, time_usec: int, h_v_map: float, h_p_m: float,
-                   h_p_origin_m: float) -> UpdateResult:
+                   h_p_origin_m: float, pressure_std_m: float = math.nan) -> UpdateResult:
         """Initialise (or re-initialise) lambda, p_z and b from the VSLAM's two initial views.
+
+        ``pressure_std_m``: std of ``h_p`` and ``h_p_origin`` when the caller averaged them
+        [m] (default: one reading, ``pressure_noise_m``).
 
         ``time_usec``: capture time of the second view [us]; ``h_v_map``: its map height
         [map units, up] (the origin, the first keyframe, is at map height 0); ``h_p_m``:
@@ -455,7 +464,7 @@ class ScaleEkf:
             if why:
                 return UpdateResult(False, math.nan, math.nan, why)
         self._seq += 1
-        self._insert(_Event(key, _INIT, t, hv, hp, hp0))
+        self._insert(_Event(key, _INIT, t, hv, hp, hp0, float(pressure_std_m)))
         return UpdateResult(True, math.nan, math.nan, "initialised")
 
     def reset_scale(self) -> None:
@@ -531,7 +540,7 @@ class ScaleEkf:
                         j += 1
                     self._propagate(e.time, log[j].v0)
                 if kind == _INIT:
-                    self._apply_init(e.v0, e.v1, e.v2)
+                    self._apply_init(e.v0, e.v1, e.v2, e.v3)
                 elif kind == _RESET_SCALE:
                     self._apply_reset_scale()
                 else:
@@ -570,11 +579,11 @@ class ScaleEkf:
         dt = (t - t0) * 1e-6
         lam = math.exp(self._mu)
         la = lam * a
+        w0 = self._w
+        m = self._m + w0 * dt + 0.5 * la * dt * dt
+        w = w0 + la * dt
         al = 0.5 * la * dt * dt                       # d m' / d mu
         be = la * dt                                  # d w' / d mu
-        w0 = self._w
-        m = self._m + w0 * dt + al
-        w = w0 + be
         self._m = m
         self._w = w
         P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
@@ -654,6 +663,14 @@ class ScaleEkf:
                 mu = mu_new
                 if it == 0 and step <= _IEKF_MIN_STEP and y * y / s <= gate:
                     nis = y * y / s                             # plain EKF suffices
+                    climb = abs(w0 * sg)
+                    if climb < self.params.observable_climb_mps and self._sv:
+                        # Hover: the scale is not observable (h_v and h_p fix lambda p_z
+                        # and p_z + b, not each term), and the curvature of exp(-mu)
+                        # turns pressure noise into a slow drift of lambda along that
+                        # unobservable direction. Update with lambda as a considered
+                        # (Schmidt) state: its gain is zero, its covariance stays right.
+                        return self._schmidt(y, nis, (h0, 0.0, h2, 1.0), r, vision=False)
                     break
                 if step < 1e-9:
                     break
@@ -668,6 +685,10 @@ class ScaleEkf:
             c0, c1, c2, c3 = P00, P01, P02, P03                 # H = [1, 0, 0, 0]
             s = P00 + r
             nis = y * y / s
+            if (nis <= self.params.gate_nis
+                    and abs(w0 * math.exp(-mu0)) < self.params.observable_climb_mps):
+                # hover: lambda unobservable, considered (see the pressure update)
+                return self._schmidt(y, nis, (1.0, 0.0, 0.0, 0.0), r, vision=True)
             g = y / s
             m, mu, b = m0 + c0 * g, mu0 + c2 * g, b0 + c3 * g
             mu = self._mu_min if mu < self._mu_min else (
@@ -694,6 +715,30 @@ class ScaleEkf:
                    P13 - c1 * c3 * inv, P22 - c2 * c2 * inv, P23 - c2 * c3 * inv,
                    P33 - c3 * c3 * inv)
         return (_ACCEPTED, y, nis, "accepted")
+
+    def _schmidt(self, y: float, nis: float, h_row: tuple[float, float, float, float],
+                 r: float, vision: bool) -> tuple[int, float, float, str]:
+        """Update with a zero gain on ln(lambda) (Schmidt consider state, Joseph form)."""
+        P00, P01, P02, P03, P11, P12, P13, P22, P23, P33 = self._P
+        p = np.array([[P00, P01, P02, P03], [P01, P11, P12, P13],
+                      [P02, P12, P22, P23], [P03, P13, P23, P33]])
+        h = np.array(h_row)
+        ph = p @ h
+        s = float(h @ ph) + r
+        k = ph / s
+        k[2] = 0.0
+        self._m += float(k[0]) * y
+        self._w += float(k[1]) * y
+        self._b += float(k[3]) * y
+        a = np.eye(4) - np.outer(k, h)
+        p = a @ p @ a.T + r * np.outer(k, k)
+        self._P = (p[0, 0], p[0, 1], p[0, 2], p[0, 3], p[1, 1], p[1, 2], p[1, 3],
+                   p[2, 2], p[2, 3], p[3, 3])
+        if vision:
+            self._vrun = 0
+        else:
+            self._prun = 0
+        return (_ACCEPTED, y, nis, "accepted (scale considered)")
 
     def _reinit_from(self, kind: int, z: float) -> str:
         """Re-initialise after a run of rejections; returns what was reset.
@@ -751,9 +796,11 @@ class ScaleEkf:
         self._anchor = m
         return "b, widened lambda"
 
-    def _apply_init(self, hv: float, hp: float, hp0: float) -> None:
+    def _apply_init(self, hv: float, hp: float, hp0: float, pressure_std_m: float = math.nan
+                    ) -> None:
         """State and covariance from the initial pair (linearised, independent readings)."""
-        rp, rv = self._rp, self._rv
+        rv = self._rv
+        rp = pressure_std_m ** 2 if pressure_std_m > 0 else self._rp
         p = hp - hp0
         mu = math.log(hv / p)
         mu = min(max(mu, self._mu_min), self._mu_max)

@@ -144,8 +144,9 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     (``companion.npz``, one row per frame) against the truth; None without a record.
 
     True scale: the map height above the ground ``h_v`` over the true height above the
-    ground, median over the hover. ``converged_after_s``: from the map's initialisation to
-    the first frame after which the EKF's scale error stays under 2 %. True pressure bias:
+    ground, median over the hover. ``converged_after_s``: from the map's initialisation (the
+    end of the init climb) to the first frame after which the EKF's scale error stays under
+    2 % until the landing; ``error_pct_2s_after_init``: the error 2 s after it. True pressure bias:
     the mean over the hover of the pressure altitude minus the true height (white noise
     averages out). ``frame_offset_m``: mean of truth minus the vision position over the
     hover, the registration of the VSLAM frame in the sim's.
@@ -175,13 +176,19 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     est = float(scale[fin & hover][-1]) if (fin & hover).any() else float("nan")
     rel = np.abs(scale / lam_true - 1.0)
     t_map = float(t[tracking][0]) if tracking.any() else float("nan")
-    bad = np.flatnonzero(~(rel < 0.02) & (t >= t_map)) if math.isfinite(t_map) else []
-    if len(bad) == 0:
+    flying = (t >= t_map) & (t < sc.land_at_s) if math.isfinite(t_map) else np.zeros(len(t), bool)
+    bad = np.flatnonzero(~(rel < 0.02) & flying)
+    at2 = (np.flatnonzero((t >= t_map + 2.0) & fin) if math.isfinite(t_map)
+           else np.zeros(0, np.int64))
+    if not flying.any():
+        conv = float("nan")
+    elif len(bad) == 0:
         conv = 0.0
-    elif bad[-1] + 1 < len(t):
+    elif bad[-1] + 1 < len(t) and flying[bad[-1] + 1]:
         conv = float(t[bad[-1] + 1] - t_map)
     else:
         conv = float("nan")
+    err_2s = 100.0 * float(rel[at2[0]]) if len(at2) else float("nan")
     baro = col("baro_alt_m")
     bias = col("bias_m")
     bok = hover & np.isfinite(baro)
@@ -198,7 +205,7 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     return {
         "scale": {"true": lam_true, "estimate": est,
                   "error_pct": 100.0 * abs(est / lam_true - 1.0), "converged_after_s": conv,
-                  "initialised_at_s": t_map},
+                  "error_pct_2s_after_init": err_2s, "initialised_at_s": t_map},
         "pressure_bias": {"true_m": b_true, "estimate_m": b_est,
                           "error_m": abs(b_est - b_true)},
         "vslam": {"rate_hz": float(after.sum() / span) if span > 0 else float("nan"),

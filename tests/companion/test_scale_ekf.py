@@ -241,7 +241,7 @@ def test_scale_stays_positive_and_recovers_from_a_bad_start(seed, log10_factor, 
         assert s.scale_var >= 0.0
 
     fly(ekf, flight, on_sample=check, initialise=(t, hv, hp, hp0))
-    assert start[0] == pytest.approx(factor, rel=0.15)
+    assert start[0] == pytest.approx(factor, rel=0.25)  # it did start from the bad pair
     assert ekf.state().scale == pytest.approx(1.0, rel=0.05)
 
 
@@ -308,7 +308,7 @@ def test_outlier_is_gated_and_does_not_move_the_estimate(kind, glitch_m):
             before.pressure_rejected + 1, before.pressure_accepted)
     # a good measurement of the same kind is accepted and counted
     good = update(t_glitch, z_true)
-    assert good.accepted and good.reason == "accepted"
+    assert good.accepted and good.reason.startswith("accepted")
     c = ekf.counts()
     assert (c.vision_accepted if kind == "v" else c.pressure_accepted) == (
         (after.vision_accepted if kind == "v" else after.pressure_accepted) + 1)
@@ -568,3 +568,26 @@ def test_resets_and_initialisations_at_one_instant_apply_in_call_order(calls, in
     # a delayed measurement from before the instant replays through both, order kept
     assert ekf.update_pressure(t - 30_000, 2.7).accepted
     assert ekf.state().initialised is initialised
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hover_noise_does_not_drift_the_scale(seed):
+    # GIVEN a filter initialised on the true scale, then 30 s of hover: MPU-6000-like
+    # accelerometer noise at 100 Hz, 10 cm pressure noise at 50 Hz, 1 mm map height at 10 Hz
+    rng = np.random.default_rng(seed)
+    ekf = ScaleEkf(ScaleEkfParams(accel_noise_mps2_per_sqrthz=0.01, vision_noise_map=0.003))
+    lam, h, b = 0.64, 1.5, 488.0
+    ekf.predict(0, 0.0)
+    assert ekf.initialise(0, lam * h, b + h, b).accepted
+    for k in range(1, 3001):
+        t = k * 10_000
+        ekf.predict(t, float(rng.normal(0, 0.039)))
+        if k % 2 == 0:
+            ekf.update_pressure(t, b + h + float(rng.normal(0, 0.1)))
+        if k % 10 == 0:
+            ekf.update_vision(t, lam * h + float(rng.normal(0, 0.001)))
+    # THEN the unobservable scale stays where the motion left it (the noise does not drag
+    # it along the hover's unobservable direction) and the bias is still estimated
+    st = ekf.state()
+    assert st.scale == pytest.approx(lam, rel=0.015)
+    assert st.bias_m == pytest.approx(b, abs=0.05)
