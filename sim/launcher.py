@@ -37,6 +37,7 @@ PX4_ALTCTL = 2
 # does not import the companion: VSLAM init to component 197.
 MAV_COMP_ID_VIO = 197
 MAV_CMD_VSLAM_INIT = 31010
+MAV_CMD_VSLAM_RESET = 31011
 VSLAM_INIT_AFTER_S = 5.0  # camera runs: VSLAM init this long after the take-off command
 CAMERA_INIT_S = 6.0  # ... and the hover phase starts this much later than with mocap
 GCS_SYSID = 255
@@ -149,9 +150,10 @@ class ScenarioDriver:
     """The ground station side of a scenario, woken by the sim at exact sim times."""
 
     def __init__(self, sc: Scenario, ports: Ports, answer_timeout_s: float = 20.0,
-                 camera: bool = False) -> None:
+                 camera: bool = False, vslam_reset_at_s: float = math.nan) -> None:
         self.sc = sc
         self.camera = camera
+        self.vslam_reset_at_s = vslam_reset_at_s  # into the hover phase [s]
         self.ports = ports
         self.timeout_s = answer_timeout_s
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -244,6 +246,16 @@ class ScenarioDriver:
             res = self.command(t_s, MAV_CMD_VSLAM_INIT, component=MAV_COMP_ID_VIO)
             if res != mavlink.MAV_RESULT_ACCEPTED:
                 raise LaunchError(f"VSLAM init refused by the companion (result {res})")
+            if math.isfinite(self.vslam_reset_at_s):
+                self.stage = "vslam_reset"
+                return {"done": True, "wake_us": [
+                    int((sc.hover_start_s + self.vslam_reset_at_s) * 1e6)]}
+            self.stage = "land"
+            return {"done": True, "wake_us": [int(sc.land_at_s * 1e6)]}
+        if self.stage == "vslam_reset":
+            res = self.command(t_s, MAV_CMD_VSLAM_RESET, component=MAV_COMP_ID_VIO)
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise LaunchError(f"VSLAM reset refused by the companion (result {res})")
             self.stage = "land"
             return {"done": True, "wake_us": [int(sc.land_at_s * 1e6)]}
         if self.stage == "land":
@@ -386,7 +398,8 @@ def run(args: argparse.Namespace) -> int:
                                                       str(args.camera_rate_hz)))
     try:
         sim, ap = start_stack(sc, params, ports, out, opt, children)
-        driver = ScenarioDriver(sc, ports, camera=camera)
+        driver = ScenarioDriver(sc, ports, camera=camera,
+                                vslam_reset_at_s=args.vslam_reset_at)
         print(f"sitl: flying {sc.name} (seed {sc.seed}); logs in {out}", file=sys.stderr,
               flush=True)
         try:
@@ -411,7 +424,8 @@ def run(args: argparse.Namespace) -> int:
             c.stop()
     wall = time.monotonic() - wall0
     report = build_report(sc, truth, tlog, args.vision, wall,
-                          out / "companion.npz" if camera else None)
+                          out / "companion.npz" if camera else None,
+                          vslam_reset_at_s=sc.hover_start_s + args.vslam_reset_at)
     report["commands"] = driver.events
     (out / "report.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
@@ -485,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera frame rate with --vision camera [Hz]")
     r.add_argument("--camera-latency", type=float, default=0.05,
                    help="modelled frame-to-estimate latency with --vision camera [s]")
+    r.add_argument("--vslam-reset-at", type=float, default=math.nan, metavar="S",
+                   help="with --vision camera: a VSLAM reset from the ground S seconds into "
+                        "the hover phase (the report's vslam_reset says what followed)")
     u = sub.add_parser("up", help="a long-running SITL for MAVSDK, MAVProxy, QGC and gcs")
     u.add_argument("--scenario", default=None, help="environment (wind, home) from a scenario")
     u.add_argument("--speed", type=float, default=1.0, help="1 = real time (default)")

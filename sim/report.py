@@ -218,8 +218,58 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     }
 
 
+def read_local_positions(tlog: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The autopilot's LOCAL_POSITION_NED: times [s] (N,) and positions [m] (N, 3)."""
+    from pymavlink import mavutil
+
+    mlog = mavutil.mavlink_connection(str(tlog), dialect="common", robust_parsing=True)
+    ts: list[float] = []
+    ps: list[tuple[float, float, float]] = []
+    while True:
+        m = mlog.recv_match(type="LOCAL_POSITION_NED")
+        if m is None:
+            break
+        if m.get_srcComponent() == 1:
+            ts.append(m.time_boot_ms * 1e-3)
+            ps.append((m.x, m.y, m.z))
+    t = np.array(ts)
+    order = np.argsort(t, kind="stable")
+    return t[order], np.array(ps).reshape(-1, 3)[order]
+
+
+def reset_metrics(reset_at_s: float, tlog: Path, t_truth_s: np.ndarray,
+                  pos_truth_ned_m: np.ndarray, companion_npz: Path | None,
+                  window_s: float = 8.0) -> dict[str, Any]:
+    """What followed a VSLAM reset at ``reset_at_s``: the largest step of the autopilot's
+    position estimate between consecutive LOCAL_POSITION_NED samples (a jump on the
+    re-initialisation shows here), the truth's largest excursion from where it was, and
+    when the vision came back."""
+    t, p = read_local_positions(tlog)
+    m = (t >= reset_at_s - 0.5) & (t <= reset_at_s + window_s)
+    steps = np.linalg.norm(np.diff(p[m], axis=0), axis=1) if m.sum() > 1 else np.zeros(0)
+    i0 = int(np.searchsorted(t_truth_s, reset_at_s))
+    mt = (t_truth_s >= reset_at_s) & (t_truth_s <= reset_at_s + window_s)
+    exc = (np.linalg.norm(pos_truth_ned_m[mt] - pos_truth_ned_m[min(i0, len(t_truth_s) - 1)],
+                          axis=1) if mt.any() else np.zeros(0))
+    back = float("nan")
+    if companion_npz is not None and companion_npz.exists():
+        z = np.load(companion_npz)
+        cols = [str(c) for c in z["columns"]]
+        d = z["data"]
+        tc = d[:, cols.index("time_usec")] * 1e-6
+        sent = d[:, cols.index("vision_sent")] > 0
+        after = np.flatnonzero((tc > reset_at_s + 0.2) & sent)
+        if len(after):
+            back = float(tc[after[0]] - reset_at_s)
+    return {"at_s": reset_at_s,
+            "position_jump_m": float(steps.max()) if steps.size else float("nan"),
+            "truth_excursion_m": float(exc.max()) if exc.size else float("nan"),
+            "vision_back_after_s": back}
+
+
 def build_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_time_s: float,
-                 companion_npz: Path | None = None) -> dict[str, Any]:
+                 companion_npz: Path | None = None, vslam_reset_at_s: float = math.nan
+                 ) -> dict[str, Any]:
     """Everything ``report.json`` holds (see the README for the fields)."""
     z = np.load(truth_npz)
     data = z["data"]
@@ -261,6 +311,9 @@ def build_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_ti
         "tlog": str(tlog),
         "mavlink_hil_parse_errors": int(z["parse_errors"]) if "parse_errors" in z else 0,
         **(cam or {}),
+        **({"vslam_reset": reset_metrics(vslam_reset_at_s, tlog, t, data[:, 1:4],
+                                          companion_npz)}
+           if math.isfinite(vslam_reset_at_s) else {}),
     }
 
 
