@@ -20,7 +20,7 @@ from pathlib import Path
 STEPS = 20000
 
 
-def _responder(port: int) -> None:
+def _responder(port: int, steps: int = STEPS) -> None:
     from autopilot_shim.mav import Encoder, Parser, mavlink
 
     s = socket.create_connection(("127.0.0.1", port))
@@ -29,7 +29,7 @@ def _responder(port: int) -> None:
     enc, parser = Encoder(1, 1), Parser()
     pkt = enc.pack(mavlink.MAVLink_hil_actuator_controls_message(0, [0.5] * 16, 128, 0))
     n = 0
-    while n < STEPS:
+    while n < steps:
         try:
             data = s.recv(65536)
         except BlockingIOError:
@@ -42,22 +42,22 @@ def _responder(port: int) -> None:
     s.close()
 
 
-def pingpong_rtf() -> float:
-    """Real-time factor of the transport-only lockstep baseline (1 ms per step)."""
+def pingpong_rtf(steps: int = STEPS) -> float:
+    """Real-time factor of the transport-only lockstep baseline (``steps`` 1 ms steps)."""
     from sim.mav import Encoder, Parser, mavlink
 
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
     srv.listen(1)
     port = srv.getsockname()[1]
-    proc = mp.get_context("spawn").Process(target=_responder, args=(port,))
+    proc = mp.get_context("spawn").Process(target=_responder, args=(port, steps))
     proc.start()
     conn, _ = srv.accept()
     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     conn.setblocking(False)
     enc, parser = Encoder(1, 51), Parser()
     t0 = time.perf_counter()
-    for i in range(STEPS):
+    for i in range(steps):
         conn.sendall(enc.pack(mavlink.MAVLink_hil_sensor_message(
             i * 1000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 955.0, 0.0, 488.0,
             12.0, 0x1FFF, 0)))
@@ -72,7 +72,7 @@ def pingpong_rtf() -> float:
     proc.join(10)
     conn.close()
     srv.close()
-    return STEPS * 0.001 / wall
+    return steps * 0.001 / wall
 
 
 def closed_loop_rtf() -> float:
@@ -89,9 +89,12 @@ def closed_loop_rtf() -> float:
     return float(report["real_time_factor"])
 
 
-def run() -> dict[str, float]:
-    """Measure and return the figures."""
-    base = pingpong_rtf()
+def run(closed_loop: bool = True, steps: int = STEPS) -> dict[str, float]:
+    """Measure and return the figures; ``closed_loop=False``: the transport-only baseline
+    alone (``python -m bench`` flies its closed loops in :mod:`bench.bench_flights`)."""
+    base = pingpong_rtf(steps)
+    if not closed_loop:
+        return {"transport_only_rtf": base}
     full = closed_loop_rtf()
     return {"transport_only_rtf": base, "closed_loop_rtf": full,
             "closed_loop_over_transport": full / base}

@@ -60,6 +60,7 @@ def run(n: int = 20000) -> dict[str, float]:
         "tick_median_us": tick_us,
         "tick_p99_us": p99_us,
         "tick_budget_fraction": tick_us / 1000.0,
+        "tick_p99_budget_fraction": p99_us / 1000.0,
         "hil_sensor_parse_us": parse_us,
         "tick_over_parse": tick_us / parse_us,
     }

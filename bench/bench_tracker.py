@@ -139,7 +139,7 @@ class _OpenCvVo:
                     (p0.rotation.T @ self.cand_ray0[k]) @ r_now[:, k], -1, 1)))))
             ready = np.flatnonzero(np.array(par) > 3.0)
             new_pts, new_px = [], []
-            for k in ready:
+            for k in ready.tolist():
                 p0 = self.cand_pose0[k]
                 a, b = self.cand_ray0[k], rays[k]
                 if a[2] < 0.26 or b[2] < 0.26:

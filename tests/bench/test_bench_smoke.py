@@ -1,0 +1,261 @@
+"""Smoke runs of the benchmarks: tiny sizes, checking that each produces well-formed
+figures (every key, finite, ratios consistent with their parts) and that the pieces they
+rest on (tlog delay reader, RotorPy airframe conversion, report writer) are right. No
+timing is asserted: these are not performance tests."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
+from bench import __main__ as bench_main
+from bench import (
+    bench_flights,
+    bench_lockstep,
+    bench_mavlink,
+    bench_plant,
+    bench_tick,
+    bench_tracker,
+    bench_zenoh,
+)
+from sim.airframe import load_airframe
+from sim.launcher import VSLAM_INIT_AFTER_S
+from sim.scenario import load_scenario
+
+
+def finite_positive(figs, *names):
+    for n in names:
+        assert math.isfinite(figs[n]) and figs[n] > 0, (n, figs[n])
+
+
+# --------------------------------------------------------------------------- plant
+
+
+def test_plant_bench_gives_every_rate_and_consistent_ratios():
+    r = bench_plant.run(n_fast=200, n_slow=20, rounds=1)
+    finite_positive(r, "plant_steps_per_s", "simulation_steps_per_s",
+                    "numpy_rk4_steps_per_s", "plant_real_time_factor")
+    assert r["plant_over_numpy_rk4"] == pytest.approx(
+        r["plant_steps_per_s"] / r["numpy_rk4_steps_per_s"])
+    assert r["plant_real_time_factor"] == pytest.approx(r["plant_steps_per_s"] * 1e-3)
+    if r["rotorpy_available"]:
+        finite_positive(r, "rotorpy_steps_per_s", "plant_over_rotorpy")
+        assert r["plant_over_rotorpy"] == pytest.approx(
+            r["plant_steps_per_s"] / r["rotorpy_steps_per_s"])
+    else:
+        assert math.isnan(r["rotorpy_steps_per_s"]) and math.isnan(r["plant_over_rotorpy"])
+
+
+def test_numpy_reference_hovers_at_the_hover_rotor_speed():
+    af = load_airframe(bench_plant.AIRFRAME)
+    quad = bench_plant.NumpyQuad(af)
+    s0 = quad.state.copy()
+    cmd = np.full(4, bench_plant.hover_omega_rad_s(af))
+    for _ in range(200):
+        s = quad.step(0.001, cmd)
+    assert np.abs(s[:3] - s0[:3]).max() < 1e-9
+    assert np.abs(s[10:13]).max() < 1e-9
+
+
+def _numpy_rates(af, cmd, steps):
+    quad = bench_plant.NumpyQuad(af)
+    for _ in range(steps):
+        s = quad.step(0.001, cmd)
+    return s[10:13]  # FRD body rates
+
+
+def _rotorpy_rates(af, cmd, steps):
+    mr = pytest.importorskip("rotorpy.vehicles.multirotor")
+    w = bench_plant.hover_omega_rad_s(af)
+    state = {"x": np.array([0.0, 0.0, 1.4]), "v": np.zeros(3),
+             "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3), "wind": np.zeros(3),
+             "rotor_speeds": np.full(4, w)}
+    v = mr.Multirotor(bench_plant.rotorpy_params(af), initial_state=state, aero=True)
+    for _ in range(steps):
+        state = v.step(state, {"cmd_motor_speeds": cmd}, 0.001)
+    p, q, r = state["w"]  # FLU body rates
+    return np.array([p, -q, -r])  # to FRD
+
+
+@pytest.mark.parametrize("rotor, more", [
+    (0, True),   # front right, CCW
+    (2, True),   # front left, CW
+    (1, False),  # rear left, CCW, slowed
+])
+def test_rotorpy_baseline_is_the_same_airframe_in_its_own_frame(rotor, more):
+    """One rotor faster or slower: RotorPy (FLU, converted back to FRD) and the numpy
+    reference (FRD, the airframe file's frame) turn the same way at about the same rate."""
+    af = load_airframe(bench_plant.AIRFRAME)
+    cmd = np.full(4, bench_plant.hover_omega_rad_s(af))
+    cmd[rotor] *= 1.1 if more else 0.9
+    a = _numpy_rates(af, cmd, 60)
+    b = _rotorpy_rates(af, cmd, 60)
+    assert np.all(np.sign(a) == np.sign(b)), (a, b)
+    np.testing.assert_allclose(b, a, rtol=0.15, atol=1e-3)
+
+
+# ---------------------------------------------------------------------- tick, lockstep
+
+
+def test_tick_bench_reports_the_budget_fraction():
+    r = bench_tick.run(n=300)
+    finite_positive(r, "tick_median_us", "tick_p99_us", "hil_sensor_parse_us")
+    assert r["tick_budget_fraction"] == pytest.approx(r["tick_median_us"] / 1000.0)
+    assert r["tick_p99_budget_fraction"] == pytest.approx(r["tick_p99_us"] / 1000.0)
+    assert r["tick_p99_us"] >= r["tick_median_us"]
+
+
+def test_transport_only_lockstep_gives_a_real_time_factor():
+    r = bench_lockstep.run(closed_loop=False, steps=300)
+    assert set(r) == {"transport_only_rtf"}
+    finite_positive(r, "transport_only_rtf")
+
+
+# ---------------------------------------------------------------------------- mavlink
+
+
+def test_flood_is_n_valid_packets_of_the_mix():
+    data, n = bench_mavlink.flood(90)
+    msgs = Parser().feed(data)
+    assert n == 90 and len(msgs) == 90
+    assert len({m.get_type() for m in msgs}) == 9
+
+
+def test_mavlink_bench_parses_every_packet_with_both_parsers():
+    r = bench_mavlink.run(n=450, rounds=1, chunk_sizes=(37, 4096))
+    for t in ("37B", "4096B"):
+        assert r[f"parser_packets_{t}"] == r[f"pymavlink_packets_{t}"] == 450
+        finite_positive(r, f"parser_pkts_per_s_{t}", f"pymavlink_pkts_per_s_{t}")
+        assert r[f"parser_over_pymavlink_{t}"] == pytest.approx(
+            r[f"parser_pkts_per_s_{t}"] / r[f"pymavlink_pkts_per_s_{t}"])
+
+
+# ------------------------------------------------------------------------------ zenoh
+
+
+def test_zenoh_fan_out_counts_every_published_message():
+    r = bench_zenoh.fan_out(3, rate_scale=5.0, window_s=0.6)
+    rates = [hz * 5.0 for hz in bench_zenoh_default_rates()]
+    assert r["published"] == sum(int(0.6 * hz) for hz in rates)
+    assert 0 <= r["lost"] <= 3 * r["published"]
+    assert r["lost_fraction"] == pytest.approx(r["lost"] / (3 * r["published"]))
+    finite_positive(r, "latency_median_ms", "latency_p99_ms")
+    assert r["latency_p99_ms"] >= r["latency_median_ms"]
+
+
+def bench_zenoh_default_rates():
+    from companion.keys import DEFAULT_RATES_HZ
+    return list(DEFAULT_RATES_HZ.values())
+
+
+def test_zenoh_run_gives_ratios_to_the_one_subscriber_baseline():
+    r = bench_zenoh.run(counts=(1, 2), stress_scale=0, window_s=0.4)
+    assert r["default_1sub_p99_over_1sub"] == 1.0
+    assert r["default_2sub_p99_over_1sub"] == pytest.approx(
+        r["default_2sub_latency_p99_ms"] / r["default_1sub_latency_p99_ms"])
+    assert not any(k.startswith("x") for k in r)
+
+
+# ---------------------------------------------------------------------------- tracker
+
+
+def test_tracker_bench_short_flight_gives_time_and_ate_of_both():
+    r = bench_tracker.run(duration_scale=0.2)
+    finite_positive(r, "tracker_median_ms", "tracker_p99_ms", "baseline_median_ms",
+                    "baseline_p99_ms", "tracker_ate_pct_of_path", "path_m")
+    assert r["median_ratio_to_baseline"] == pytest.approx(
+        r["tracker_median_ms"] / r["baseline_median_ms"])
+    assert 0 < r["tracker_tracked_fraction"] <= 1
+
+
+# ---------------------------------------------------------------------------- flights
+
+
+def _vision(enc, exposure_us):
+    return enc.pack(mavlink.MAVLink_vision_position_estimate_message(
+        exposure_us, 0.1, 0.2, -1.4, 0.0, 0.0, 0.0, [0.0] * 21, 0))
+
+
+def test_vision_delay_is_arrival_minus_exposure_on_the_sim_clock(tmp_path):
+    base = 1_700_000_000_000_000
+    path = tmp_path / "flight.tlog"
+    tlog = TlogWriter(path, base)
+    comp, ap = Encoder(1, 197), Encoder(1, 1)
+    tlog.write(1_000, ap.pack(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)))
+    tlog.write(150_000, _vision(comp, 100_000))   # 50 ms
+    tlog.write(151_000, _vision(comp, 100_000))   # the same estimate again: first counts
+    tlog.write(262_000, _vision(comp, 200_000))   # 62 ms
+    tlog.write(300_000, _vision(ap, 290_000))     # not from the companion
+    tlog.close()
+    got = sorted(bench_flights.vision_delays_us(path, base).tolist())
+    assert got == [50_000, 62_000]
+    assert [m.get_type() for _, m in bench_flights.read_tlog(path)][0] == "HEARTBEAT"
+
+
+def test_delay_figures_are_ratios_to_the_modelled_latency():
+    f = bench_flights._delay_figures("x", np.array([40_000, 50_000, 60_000]))
+    assert f["x_delay_median_ms"] == 50.0
+    assert f["x_delay_median_over_modelled"] == pytest.approx(
+        50.0 / (bench_flights.CAMERA_LATENCY_S * 1e3))
+    assert f["x_vision_estimates"] == 3.0
+    with pytest.raises(RuntimeError, match="no VISION_POSITION_ESTIMATE"):
+        bench_flights._delay_figures("x", np.array([], dtype=np.int64))
+
+
+def test_short_camera_scenario_hovers_after_vslam_initialisation():
+    sc = load_scenario(bench_flights.SHORT_CAMERA)
+    camera_init_s = 6.0  # sim.launcher.CAMERA_INIT_S, added by camera runs
+    sc = sc.with_overrides(init_s=camera_init_s)
+    assert sc.hover_start_s > sc.takeoff_at_s + VSLAM_INIT_AFTER_S
+    assert sc.hover_s >= 5.0
+    assert sc.max_sim_time_s < 90.0  # free running: sim time is wall time
+
+
+# ----------------------------------------------------------------------- report, CLI
+
+
+def test_summary_rows_cover_every_benchmark_run():
+    results = {
+        "tick": bench_tick.run(n=200),
+        "mavlink": bench_mavlink.run(n=90, rounds=1, chunk_sizes=(512,)),
+        "zenoh": {f"default_{n}sub_{k}": 1.0 for n in (1, 10) for k in (
+            "msgs_per_s", "lost", "lost_fraction", "latency_median_ms", "latency_p99_ms",
+            "median_over_1sub", "p99_over_1sub")},
+    }
+    rows = bench_main.summary(results)
+    assert {r.benchmark for r in rows} == {"tick", "mavlink", "zenoh"}
+    tick = [r for r in rows if r.baseline == "1 ms tick budget"]
+    assert [r.ratio for r in tick] == [results["tick"]["tick_budget_fraction"],
+                                       results["tick"]["tick_p99_budget_fraction"]]
+    assert all(math.isfinite(r.ratio) for r in rows)
+    assert "packets returned by both" in [r for r in rows if r.benchmark == "mavlink"][0].note
+
+
+def test_main_writes_markdown_and_json_and_reports_a_failure(tmp_path, capsys):
+    def boom():
+        raise RuntimeError("it broke\nsecond line")
+
+    benches = {"tick": lambda: bench_tick.run(n=100), "boom": boom}
+    rc = bench_main.main(["--out", str(tmp_path)], benches=benches)
+    assert rc == 1
+    md = (tmp_path / "bench.md").read_text()
+    doc = json.loads((tmp_path / "bench.json").read_text())
+    assert "| tick | autopilot 1 kHz tick, median |" in md
+    assert "- boom: RuntimeError: it broke" in md
+    assert doc["errors"] == {"boom": "RuntimeError: it broke"}
+    assert set(doc["results"]) == {"tick"}
+    assert doc["summary"][0]["benchmark"] == "tick"
+    assert "add `--flights`" in md
+    assert md in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("x, text", [
+    (float("nan"), "-"), (123456.7, "123,457"), (123.4, "123"), (12.34, "12.3"),
+    (1.234, "1.23"), (0.01234, "0.012"), (0.0, "0"), (1.5e-5, "1.50e-05"),
+])
+def test_numbers_in_the_table(x, text):
+    assert bench_main.fmt(x) == text
