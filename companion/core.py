@@ -187,6 +187,7 @@ class CompanionCore:
         self.sent = 0
         self.lost_s = 0.0
         self._hold_after_init = False
+        self._hold_alt_m = NAN
         self.last_h_v = NAN
         self._offboard_asked = 0
 
@@ -278,8 +279,14 @@ class CompanionCore:
         return np.array(s[0]) if s is not None else None  # type: ignore[index]
 
     # ------------------------------------------------------------------ commands
-    def command_init(self, climb_m: float = NAN) -> CommandOutcome:
-        """VSLAM init from the ground: checked now, carried out from the next frame."""
+    def command_init(self, climb_m: float = NAN, hold_alt_m: float = NAN) -> CommandOutcome:
+        """VSLAM init from the ground: checked now, carried out at the next
+        :meth:`apply_commands`. ``climb_m``: the init climb [m] (NaN: default);
+        ``hold_alt_m``: height above the arming point to hold once the map is made [m]
+        (NaN: the height the procedure started from)."""
+        if math.isfinite(hold_alt_m) and not 0.3 <= hold_alt_m <= 100.0:
+            return CommandOutcome(MAV_RESULT_DENIED,
+                                  f"VSLAM init denied: hold height {hold_alt_m:.1f} m")
         if self.init.active or any(c == "init" for c, _ in self._pending_cmd):
             return CommandOutcome(MAV_RESULT_DENIED, "VSLAM init denied: already initialising")
         h = self._height_up_at(self._local.last_t)
@@ -287,6 +294,7 @@ class CompanionCore:
             return CommandOutcome(MAV_RESULT_DENIED, "VSLAM init denied: not flying "
                                   f"(armed {self.armed}, height {h:.2f} m)")
         self._pending_cmd.append(("init", climb_m))
+        self._hold_alt_m = hold_alt_m
         return CommandOutcome(MAV_RESULT_ACCEPTED, "VSLAM init accepted")
 
     def command_reset(self) -> CommandOutcome:
@@ -478,7 +486,9 @@ class CompanionCore:
         if self._hold_after_init and vision is not None:
             # map made: hold here, at the hover height the procedure started from
             self._hold_after_init = False
-            nav.hold((vision.pos_ned_m[0], vision.pos_ned_m[1], -self.init.hover_height_up_m))
+            h = (self._hold_alt_m if math.isfinite(self._hold_alt_m)
+                 else self.init.hover_height_up_m)
+            nav.hold((vision.pos_ned_m[0], vision.pos_ned_m[1], -h))
         if (self._lost_since_usec is not None and nav.streaming
                 and (t_usec - self._lost_since_usec) * 1e-6 >= self.p.lost_stop_s):
             nav.stop()

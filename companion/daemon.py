@@ -274,7 +274,8 @@ class CompanionDaemon:
         c = int(m.command)
         core = self.core
         if c == MAV_CMD_VSLAM_INIT:
-            out = core.command_init(float(m.param1) if m.param1 else math.nan)
+            out = core.command_init(float(m.param1) if m.param1 else math.nan,
+                                    float(m.param2) if m.param2 else math.nan)
         elif c == MAV_CMD_VSLAM_RESET:
             out = core.command_reset()
         elif c == mavlink.MAV_CMD_MISSION_START:
@@ -310,7 +311,8 @@ class CompanionDaemon:
         if kind == "vslam":
             if action == "status":
                 return {"result": "accepted", "message": "", "status": core.named_values()}
-            out = (core.command_init(float(payload.get("climb_m", math.nan)))
+            out = (core.command_init(float(payload.get("climb_m", math.nan)),
+                                     float(payload.get("hold_alt_m", math.nan)))
                    if action == "init" else core.command_reset())
         else:
             if action == "upload":

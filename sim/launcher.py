@@ -243,7 +243,9 @@ class ScenarioDriver:
             self.stage = "land"
             return {"done": True, "wake_us": [int(sc.land_at_s * 1e6)]}
         if self.stage == "vslam":
-            res = self.command(t_s, MAV_CMD_VSLAM_INIT, component=MAV_COMP_ID_VIO)
+            # param1: the climb (companion default), param2: the height to hold afterwards
+            res = self.command(t_s, MAV_CMD_VSLAM_INIT, math.nan, sc.takeoff_alt_m,
+                               component=MAV_COMP_ID_VIO)
             if res != mavlink.MAV_RESULT_ACCEPTED:
                 raise LaunchError(f"VSLAM init refused by the companion (result {res})")
             if math.isfinite(self.vslam_reset_at_s):
