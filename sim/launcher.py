@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -67,13 +68,15 @@ class Ports:
     gcs_remote: int = 14550
     zenoh_sim: int = 7447  # the sim's Zenoh endpoint (camera frames)
     zenoh_companion: int = 7448  # the companion's (fleet telemetry, commands)
+    zenoh_router: int = 7449  # zenohd, when `sitl up` starts one
 
     @staticmethod
     def isolated() -> Ports:
         """Free ports everywhere, for tests and parallel runs."""
         tcp, udp = socket.SOCK_STREAM, socket.SOCK_DGRAM
         return Ports(free_port(tcp), free_port(tcp), free_port(udp), free_port(udp),
-                     free_port(udp), free_port(udp), free_port(tcp), free_port(tcp))
+                     free_port(udp), free_port(udp), free_port(tcp), free_port(tcp),
+                     free_port(tcp))
 
 
 class Child:
@@ -318,8 +321,9 @@ def start_stack(sc: Scenario, params: dict[str, float], ports: Ports, out: Path,
     camera = opt.vision == "camera"
     cam_extra: tuple[str, ...] = ()
     if camera:
-        cam_extra = ("--camera", str(DEFAULT_CALIB), "--zenoh-listen",
-                     f"tcp/127.0.0.1:{ports.zenoh_sim}", "--init-s", str(sc.init_s))
+        cam_extra = ("--camera", str(DEFAULT_CALIB), "--camera-rate-hz", "10",
+                     "--zenoh-listen", f"tcp/127.0.0.1:{ports.zenoh_sim}",
+                     "--init-s", str(sc.init_s))
     sim = Child("sim", [py, "-m", "sim", "--seed", str(sc.seed), "--airframe", sc.airframe,
                         "--speed", str(opt.speed), "--hil-port", str(ports.hil),
                         "--sync-port", str(ports.sync), "--sync-clients",
@@ -450,14 +454,29 @@ def up(args: argparse.Namespace) -> int:
     ports = Ports.isolated() if args.isolated else Ports()
     params = {**autopilot_params(af), **home_params(sc)}
     children: list[Child] = []
-    opt = StackOptions(speed=args.speed, sync_clients=1,
+    camera = args.vision == "camera"
+    companion_extra: tuple[str, ...] = ()
+    router = shutil.which("zenohd") if camera and not args.no_router else None
+    if router:
+        # a Zenoh router for ground clients; the companion connects to it as well
+        companion_extra = ("--zenoh-connect", f"tcp/127.0.0.1:{ports.zenoh_router}")
+    opt = StackOptions(speed=args.speed,
+                       sync_clients=(1 if args.speed == 0 else 0) if camera else 1,
                        sim_extra=("--scenario", args.scenario, "--max-time", "1e9")
-                       if args.scenario else ())
+                       if args.scenario else (), vision=args.vision,
+                       companion_extra=companion_extra)
     try:
+        if router:
+            children.append(Child("zenohd", [router, "--listen",
+                                             f"tcp/127.0.0.1:{ports.zenoh_router}",
+                                             "--no-multicast-scouting"], out / "zenohd.log"))
         start_stack(sc, params, ports, out, opt, children)
+        zenoh_note = (f"; Zenoh (fleet/1/**): tcp/127.0.0.1:{ports.zenoh_companion}"
+                      + (f", router tcp/127.0.0.1:{ports.zenoh_router}" if router else "")
+                      if camera else "")
         print(f"sitl: up. GCS link: udp 127.0.0.1:{ports.gcs_bind} sends to "
               f"{ports.gcs_remote}; onboard/API link: udp 127.0.0.1:{ports.onboard_bind} "
-              f"sends to {ports.onboard_remote}; logs in {out}. Ctrl-C stops.",
+              f"sends to {ports.onboard_remote}{zenoh_note}; logs in {out}. Ctrl-C stops.",
               file=sys.stderr, flush=True)
         pid, _ = os.wait()  # sleeps until a child exits (or Ctrl-C)
         failed = next((c for c in children if c.proc.pid == pid), None)
@@ -511,6 +530,11 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--airframe", default=None)
     u.add_argument("--seed", type=int, default=None)
     u.add_argument("--isolated", action="store_true", help="free ports everywhere")
+    u.add_argument("--vision", default="mocap", choices=["mocap", "camera"],
+                   help="position source: mocap, or the rendered camera + the companion "
+                        "(VSLAM init from the ground: `gcs vslam init`)")
+    u.add_argument("--no-router", action="store_true",
+                   help="with --vision camera: do not start zenohd even when installed")
     return p
 
 
