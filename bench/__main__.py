@@ -127,7 +127,9 @@ def summary(results: dict[str, Figures]) -> list[Row]:
     if f:
         rows.append(Row("flights", "closed-loop RTF, camera (hover_indoor, --speed 0)",
                         f["camera_rtf"], "x real time", "same flight with mocap",
-                        f["mocap_rtf"], f["camera_over_mocap_rtf"]))
+                        f["mocap_rtf"], f["camera_over_mocap_rtf"],
+                        f"best of the flights; worst {fmt(f['camera_rtf_worst'])} vs "
+                        f"{fmt(f['mocap_rtf_worst'])}"))
         if ls:
             rows.append(Row("flights", "closed-loop RTF, mocap (hover_indoor, --speed 0)",
                             f["mocap_rtf"], "x real time", "transport-only lockstep ping-pong",

@@ -1,8 +1,7 @@
 """SITL flights: closed-loop real-time factor with and without the camera, and the
 end-to-end vision delay from frame exposure to the autopilot.
 
-Three ``sitl run`` flights (``python -m sim.launcher run ... --isolated``), one after
-the other:
+``sitl run`` flights (``python -m sim.launcher run ... --isolated``), one after the other:
 
 * ``mocap``: ``scenarios/hover_indoor.json --vision mocap --speed 0`` (lockstep);
 * ``camera``: the same with ``--vision camera`` (the sim renders frames, the companion
@@ -10,7 +9,8 @@ the other:
 * ``camera_free``: ``bench/scenarios/short_camera.json --vision camera --speed 1`` (free
   running on the wall clock: no frame lockstep, the real pipeline latency).
 
-Real-time factor: each report's ``real_time_factor``; the figure is camera / mocap.
+Real-time factor: each report's ``real_time_factor``, the best of ``repeats`` flights of
+each (mocap and camera alternating); the figure is camera / mocap.
 
 Vision delay: the autopilot logs every packet it receives in ``flight.tlog`` with the time
 ``TLOG_BASE_USEC + sim time`` (:class:`autopilot_shim.mav.TlogWriter`, base
@@ -119,19 +119,30 @@ def _delay_figures(prefix: str, delays_us: np.ndarray) -> dict[str, float]:
 
 
 def run(out_dir: str | Path = ROOT / "out" / "bench" / "flights",
-        hover: Path = HOVER, short_camera: Path = SHORT_CAMERA) -> dict[str, float]:
-    """Fly the three runs into ``out_dir/<name>`` and return the figures (module doc)."""
+        hover: Path = HOVER, short_camera: Path = SHORT_CAMERA,
+        repeats: int = 2) -> dict[str, float]:
+    """Fly the runs into ``out_dir/<name>`` and return the figures (module doc). The
+    lockstep pair is flown ``repeats`` times, mocap and camera alternating, and each
+    keeps its best real-time factor (the CPU is shared)."""
     out = Path(out_dir)
-    mocap = sitl_run(hover, "mocap", 0.0, out / "mocap")
-    camera = sitl_run(hover, "camera", 0.0, out / "camera")
+    rtf: dict[str, list[float]] = {"mocap": [], "camera": []}
+    sim_s: dict[str, float] = {}
+    for k in range(repeats):
+        for vision in ("mocap", "camera"):
+            name = vision if k == 0 else f"{vision}_{k + 1}"
+            rep = sitl_run(hover, vision, 0.0, out / name)
+            rtf[vision].append(float(rep["real_time_factor"]))
+            sim_s[vision] = float(rep["sim_time_s"])
     free = sitl_run(short_camera, "camera", 1.0, out / "camera_free")
+    best_m, best_c = max(rtf["mocap"]), max(rtf["camera"])
     figures: dict[str, float] = {
-        "mocap_rtf": float(mocap["real_time_factor"]),
-        "camera_rtf": float(camera["real_time_factor"]),
-        "camera_over_mocap_rtf": float(camera["real_time_factor"])
-        / float(mocap["real_time_factor"]),
-        "mocap_sim_s": float(mocap["sim_time_s"]),
-        "camera_sim_s": float(camera["sim_time_s"]),
+        "mocap_rtf": best_m,
+        "camera_rtf": best_c,
+        "camera_over_mocap_rtf": best_c / best_m,
+        "mocap_rtf_worst": min(rtf["mocap"]),
+        "camera_rtf_worst": min(rtf["camera"]),
+        "mocap_sim_s": sim_s["mocap"],
+        "camera_sim_s": sim_s["camera"],
         "camera_free_rtf": float(free["real_time_factor"]),
         "modelled_latency_ms": CAMERA_LATENCY_S * 1e3,
     }

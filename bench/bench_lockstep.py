@@ -2,7 +2,8 @@
 
 Baseline (same invocation): two processes exchange a pre-packed HIL_SENSOR and a
 HIL_ACTUATOR_CONTROLS over TCP loopback with pymavlink parsing on both sides and no
-other work: the fastest any lockstep over this transport can go. The closed loop is a
+other work: the fastest any lockstep over this transport can go (pinned to two cores as
+``sitl run`` pins sim and autopilot; the fastest of 4 blocks of steps). The closed loop is a
 real ``sitl run`` of a short hover (sim + autopilot + mocap processes).
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import socket
 import subprocess
 import sys
@@ -42,8 +44,11 @@ def _responder(port: int, steps: int = STEPS) -> None:
     s.close()
 
 
-def pingpong_rtf(steps: int = STEPS) -> float:
-    """Real-time factor of the transport-only lockstep baseline (``steps`` 1 ms steps)."""
+def pingpong_rtf(steps: int = STEPS, blocks: int = 4) -> float:
+    """Real-time factor of the transport-only lockstep baseline: ``steps`` 1 ms steps in
+    ``blocks`` equal blocks, the fastest block counts (the CPU is shared). The two
+    processes are pinned to different cores, as ``sitl run`` pins sim and autopilot."""
+    from sim.launcher import pin_lockstep_pair
     from sim.mav import Encoder, Parser, mavlink
 
     srv = socket.socket()
@@ -52,27 +57,38 @@ def pingpong_rtf(steps: int = STEPS) -> float:
     port = srv.getsockname()[1]
     proc = mp.get_context("spawn").Process(target=_responder, args=(port, steps))
     proc.start()
+    affinity = os.sched_getaffinity(0)
     conn, _ = srv.accept()
+    pin_lockstep_pair(os.getpid(), proc.pid or 0)
     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     conn.setblocking(False)
     enc, parser = Encoder(1, 51), Parser()
-    t0 = time.perf_counter()
-    for i in range(steps):
-        conn.sendall(enc.pack(mavlink.MAVLink_hil_sensor_message(
-            i * 1000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 955.0, 0.0, 488.0,
-            12.0, 0x1FFF, 0)))
-        got = False
-        while not got:
-            try:
-                data = conn.recv(65536)
-            except BlockingIOError:
-                continue
-            got = bool(parser.feed(data))
-    wall = time.perf_counter() - t0
-    proc.join(10)
-    conn.close()
-    srv.close()
-    return steps * 0.001 / wall
+    per_block = max(1, steps // blocks)
+    best = float("inf")
+    try:
+        t0 = time.perf_counter()
+        for i in range(steps):
+            if i % per_block == 0 and i:
+                t1 = time.perf_counter()
+                best, t0 = min(best, (t1 - t0) / per_block), t1
+            conn.sendall(enc.pack(mavlink.MAVLink_hil_sensor_message(
+                i * 1000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 955.0, 0.0, 488.0,
+                12.0, 0x1FFF, 0)))
+            got = False
+            while not got:
+                try:
+                    data = conn.recv(65536)
+                except BlockingIOError:
+                    continue
+                got = bool(parser.feed(data))
+        last = steps - per_block * ((steps - 1) // per_block)
+        best = min(best, (time.perf_counter() - t0) / last)
+        proc.join(10)
+    finally:
+        os.sched_setaffinity(0, affinity)
+        conn.close()
+        srv.close()
+    return 0.001 / best
 
 
 def closed_loop_rtf() -> float:

@@ -180,7 +180,7 @@ def fan_out(n_subscribers: int, rate_scale: float = 1.0, window_s: float = 3.0
 
 
 def run(counts: tuple[int, ...] = SUBSCRIBER_COUNTS, stress_scale: float = 10.0,
-        window_s: float = 3.0, stress_window_s: float = 2.0) -> dict[str, float]:
+        window_s: float = 6.0, stress_window_s: float = 2.0) -> dict[str, float]:
     """Every subscriber count at the default rates and at ``stress_scale`` x them (0: no
     stress case); see the module docstring for the figures."""
     out: dict[str, float] = {}

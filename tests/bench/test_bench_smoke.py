@@ -206,6 +206,13 @@ def test_delay_figures_are_ratios_to_the_modelled_latency():
         bench_flights._delay_figures("x", np.array([], dtype=np.int64))
 
 
+def test_a_failed_flight_raises_with_the_launchers_reason(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"name": "bad", "takeoff_alt_m": 1.0}')
+    with pytest.raises(RuntimeError, match="hover_s"):
+        bench_flights.sitl_run(bad, "mocap", 0.0, tmp_path / "run")
+
+
 def test_short_camera_scenario_hovers_after_vslam_initialisation():
     sc = load_scenario(bench_flights.SHORT_CAMERA)
     camera_init_s = 6.0  # sim.launcher.CAMERA_INIT_S, added by camera runs
