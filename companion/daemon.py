@@ -7,7 +7,8 @@ Links:
   In: HIGHRES_IMU, ATTITUDE_QUATERNION, SCALED_PRESSURE, LOCAL_POSITION_NED, HEARTBEAT,
   commands and missions for component 197 (:mod:`companion.protocol`), TIMESYNC.
   Out: VISION_POSITION_ESTIMATE, SET_POSITION_TARGET_LOCAL_NED, the OFFBOARD mode request,
-  COMMAND_ACK, STATUSTEXT, NAMED_VALUE_FLOAT status, HEARTBEAT (component 197).
+  COMMAND_ACK, STATUSTEXT, NAMED_VALUE_FLOAT status, HEARTBEAT (component 197), the mission
+  protocol's answers (:mod:`companion.mission_server`) and MISSION_ITEM_REACHED.
 - Camera frames: the sim's Zenoh camera (``--camera zenoh``, key ``--camera-key``) or
   OpenCV VideoCapture (``--camera video:SOURCE``).
 - Zenoh telemetry under ``fleet/<sysid>/...`` (:mod:`companion.keys`), with the VSLAM and
@@ -46,6 +47,7 @@ from companion.core import (
 )
 from companion.frames import FrameSource, VideoCaptureSource, ZenohFrameSource
 from companion.init_procedure import InitParams
+from companion.mission_server import MissionServer, reached_msg
 from companion.navigator import Setpoint, Waypoint
 from companion.protocol import (
     MAV_CMD_VSLAM_INIT,
@@ -151,6 +153,8 @@ class CompanionDaemon:
         self.frames: FrameSource | None = None
         self._state_cache: dict[str, Any] = {"battery": None, "landed": "unknown"}
         self.stats = {"vision_sent": 0, "setpoints_sent": 0, "frames": 0, "frames_missed": 0}
+        self.missions = MissionServer(self.sysid, MAV_COMP_ID_VIO,
+                                      lambda: self.core.nav.waypoints, self._store_waypoints)
         self.records: list[list[float]] = []
 
     def record(self, out: FrameOutput) -> None:
@@ -232,6 +236,8 @@ class CompanionDaemon:
             n += 1
             for m in self.mav.parse(data):
                 self.handle(m)
+        for r in self.missions.update(time.monotonic()):
+            self.send(r)
         self._drain_zenoh_commands()
         return n
 
@@ -269,6 +275,15 @@ class CompanionDaemon:
         elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
             if m.target_system == self.sysid and m.target_component == MAV_COMP_ID_VIO:
                 self._command(m)
+        else:  # the mission protocol to component 197 (companion.mission_server)
+            for r in self.missions.handle(m, time.monotonic()):
+                self.send(r)
+
+    def _store_waypoints(self, wps: list[Waypoint]) -> str:
+        """A MAVLink mission upload or clear: into the navigator; "" or why not."""
+        out = self.core.command_waypoints(wps)
+        self.text(out.text, mavlink.MAV_SEVERITY_INFO if out.ok else mavlink.MAV_SEVERITY_WARNING)
+        return "" if out.ok else out.text
 
     def _command(self, m: mavlink.MAVLink_message) -> None:
         c = int(m.command)
@@ -359,6 +374,10 @@ class CompanionDaemon:
             self.stats["vision_sent"] += 1
         if out.setpoint is not None:
             self._send_setpoint(out.time_usec, out.setpoint)
+        reached = self.core.nav.reached
+        for seq in reached:
+            self.send(reached_msg(seq))
+        reached.clear()
         if out.request_offboard:
             self.send(mavlink.MAVLink_command_long_message(
                 self.sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
