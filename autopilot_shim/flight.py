@@ -139,6 +139,11 @@ class FlightCore:
         self.obs = PositionObserver(observer_params(params))
         self.hgt = HeightObserver(baro_poles(params))
         self._dr_usec = int(params["OBS_DR_TOUT"] * 1e6)
+        # OBS_FUSION = 0 (for comparison): no fusion, the controller flies on the last position
+        # input held and its finite difference between inputs: (capture time [us], position
+        # [m], velocity [m/s], reset counter) of the last accepted input
+        self._fusion = bool(params.get_int("OBS_FUSION"))
+        self._raw: tuple[int, Vec3, Vec3, int] | None = None
         self.ref = ReferenceModel(reference_params(params))
         self.ndi = NdiController(ndi_params(params))
         self.attctl = AttitudeController(attitude_params(params))
@@ -170,6 +175,7 @@ class FlightCore:
         self.obs.set_params(observer_params(p))
         self.hgt.set_poles(baro_poles(p))
         self._dr_usec = int(p["OBS_DR_TOUT"] * 1e6)
+        self._fusion = bool(p.get_int("OBS_FUSION"))
         self.ref.set_params(reference_params(p))
         self.ndi.set_params(ndi_params(p))
         self.attctl.set_params(attitude_params(p))
@@ -198,7 +204,10 @@ class FlightCore:
     def estimate(self) -> tuple[Vec3, Vec3]:
         """The position [m] and velocity [m/s] (NED) the controller flies on: the observer's,
         with the height from the baro observer (plus the vision offset carried over) when
-        there is no fresh vision height."""
+        there is no fresh vision height. With OBS_FUSION = 0 and fresh vision: the last
+        position input held and the finite difference of the last two (no IMU)."""
+        if not self._fusion and self._raw is not None and self.vision_ok:
+            return self._raw[1], self._raw[2]
         obs, h = self.obs, self.hgt
         p, v = obs.pos_ned_m, obs.vel_ned_mps
         if self.vision_ok or not h.valid:
@@ -220,7 +229,19 @@ class FlightCore:
     def position_input(self, capture_time_usec: int, pos_ned_m: Vec3, reset_counter: int
                        ) -> bool:
         """A position measurement (vision or mocap) captured at ``capture_time_usec``."""
-        return self.obs.add_position(capture_time_usec, pos_ned_m, reset_counter)
+        ok = self.obs.add_position(capture_time_usec, pos_ned_m, reset_counter)
+        if ok:
+            prev = self._raw
+            p = (float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2]))
+            v: Vec3 = (0.0, 0.0, 0.0)
+            gap_usec = capture_time_usec - prev[0] if prev is not None else 0
+            if (prev is not None and prev[3] == reset_counter
+                    and 0 < gap_usec <= self.obs.params.timeout_s * 1e6):
+                dt = gap_usec * 1e-6
+                v = ((p[0] - prev[1][0]) / dt, (p[1] - prev[1][1]) / dt,
+                     (p[2] - prev[1][2]) / dt)
+            self._raw = (int(capture_time_usec), p, v, reset_counter)
+        return ok
 
     def tick(self, s: SensorInput) -> tuple[float, ...]:
         """One 1 kHz step; returns motor commands in [0, 1] (all 0 when disarmed)."""

@@ -72,6 +72,9 @@ _TABLE: list[Param] = [
     _p("OBS_TIMEOUT", 0.5, 0.05, 10.0, "s", "No position input for this long: coast (hold)"),
     _p("OBS_DELAY_COMP", 1, 0, 1, "", "Apply position input at its capture time (1) or on "
        "arrival (0)", True),
+    _p("OBS_FUSION", 1, 0, 1, "", "Position fusion: the observer of vision and IMU (1, the "
+       "paper's); 0, for comparison: the controller flies on the last position input held "
+       "and its finite difference between inputs (no IMU)", True),
     # Reference model, paper eq. 15
     _p("MPC_REF_W0", 2.5, 0.1, 20.0, "rad/s", "Reference model natural frequency omega0"),
     _p("MPC_REF_ZETA", 1.0, 1.0, 3.0, "", "Reference model damping zeta"),
