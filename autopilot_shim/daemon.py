@@ -29,11 +29,13 @@ from dataclasses import dataclass, field
 
 from autopilot_shim.commander import AttitudeTarget, OffboardSetpoint, Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
+from autopilot_shim.geofence import FenceCheck, Geofence, GeofenceParams
 from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
 from autopilot_shim.mission import MissionItem, MissionServer, to_targets
 from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
-from autopilot_shim.params import PARAMS, ParamError, load_params
+from autopilot_shim.params import PARAMS, ParamError, ParamStore, load_params
 from autopilot_shim.quat import quat_yaw
+from autopilot_shim.signing import Auth, Signer, SigningKeyError, Verifier, load_key
 from autopilot_shim.telemetry import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamSet, Telemetry
 
 log = logging.getLogger("autopilot")
@@ -46,6 +48,18 @@ MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
 HIL_MAG_BITS = 0b111 << 6
 HIL_SENSOR_ID_LO = mavlink.MAVLINK_MSG_ID_HIL_SENSOR & 0xFF
 MAX_DATAGRAMS_PER_POLL = 32
+# Bad input (issue 8): a datagram longer than this is dropped unparsed (MAVLink senders put
+# one frame, or an MTU's worth, in a datagram), and a poll reads at most this many bytes
+# per link, so a flood of garbage costs each tick a bounded parse time.
+MAX_DATAGRAM_IN = 4096
+MAX_BYTES_PER_POLL = 4096
+MAX_PEERS = 8  # remote addresses a link answers; the oldest learned one makes room
+SECURITY_TEXT_PERIOD_US = 5_000_000  # at most one "refused" STATUSTEXT per kind per 5 s
+# Commands this autopilot takes when addressed to every system (target_system 0), as PX4:
+# only requests for information; anything that changes the flight must name this system.
+BROADCAST_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION})
 SPIN_BEFORE_BLOCK = 400  # ~0.2 ms of polling for the next HIL_SENSOR, then block
 HIL_BARO_BIT = 1 << 9
 
@@ -65,8 +79,27 @@ class UdpLink:
     received: int = 0
     streams: StreamSet = field(default_factory=lambda: StreamSet(GCS_RATES_HZ))
     outbox: list[bytes] = field(default_factory=list)
+    # MAVLink 2 signing (GCS link with a key): sign what is sent, refuse what is not
+    # authentic. None: an unsigned link (the onboard link always is).
+    signer: Signer | None = None
+    verifier: Verifier | None = None
+    oversized: int = 0  # datagrams longer than MAX_DATAGRAM_IN, dropped unparsed
 
     MAX_DATAGRAM = 1400  # stay under a typical MTU, as PX4's mavlink module does
+
+    def queue(self, pkt: bytes) -> None:
+        """Queue one packed frame for this link (signed here when the link signs)."""
+        if self.signer is not None:
+            try:
+                pkt = self.signer.sign(pkt)
+            except ValueError:
+                return  # a MAVLink 1 or unknown frame cannot go on a signed link
+        self.outbox.append(pkt)
+
+    @property
+    def refused(self) -> int:
+        """Frames refused by the signature check (0 on an unsigned link)."""
+        return self.verifier.refused if self.verifier is not None else 0
 
     def flush(self) -> None:
         """Send what is queued: several MAVLink packets per datagram, like PX4."""
@@ -90,6 +123,9 @@ class UdpLink:
 
     def add_peer(self, addr: tuple[str, int]) -> None:
         if addr not in self.remotes:
+            if len(self.remotes) >= MAX_PEERS:  # the configured remote (first) stays
+                log.info("%s link: peer %s:%d forgotten", self.name, *self.remotes[1])
+                del self.remotes[1]
             self.remotes.append(addr)
             log.info("%s link: peer %s:%d", self.name, addr[0], addr[1])
 
@@ -112,6 +148,7 @@ class ShimDaemon:
         gcs_remote: tuple[str, int] = ("127.0.0.1", 14550),
         tlog: TlogWriter | None = None,
         pipeline: bool = True,
+        signing_key: bytes | None = None,
     ) -> None:
         self.core = core
         self.sim_addr = sim_addr
@@ -124,6 +161,11 @@ class ShimDaemon:
         self.links = [self._udp("onboard", onboard_bind, onboard_remote),
                       self._udp("gcs", gcs_bind, gcs_remote)]
         self.links[0].streams = StreamSet(ONBOARD_RATES_HZ)
+        if signing_key is not None:
+            # Signing on the GCS link only: the onboard link is the vehicle's own loopback
+            # (or a wire inside the airframe) to the companion, as PX4 leaves it unsigned.
+            self.links[1].signer = Signer(signing_key)
+            self.links[1].verifier = Verifier(signing_key)
         self.telemetry = Telemetry(core, boot_wall_usec=int(time.time() * 1e6))
         # One epoll for both UDP links: one cheap syscall per tick when nothing is queued.
         self._epoll = select.epoll()
@@ -139,7 +181,7 @@ class ShimDaemon:
         self._pending: bytes | None = self._actuators()
         self.hil_parser = Parser()
         self.param_server = ParamServer(p)
-        self.missions = MissionServer(self.sysid, self.compid)
+        self.missions = MissionServer(self.sysid, self.compid, item_check=self._fence_item)
         for ln in self.links:
             ln.streams.set_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1_000_000)
         self._deferred: list[tuple[mavlink.MAVLink_message, UdpLink]] = []
@@ -149,6 +191,9 @@ class ShimDaemon:
         self.vision_rejected = 0
         self.setpoints_rejected = 0
         self.forwarded = 0
+        self.geofence_rejected = 0  # offboard setpoints outside the geofence, ignored
+        self.foreign_ignored = 0  # commands, setpoints, parameters for another system
+        self._texted: dict[str, tuple[int, int]] = {}  # kind -> (count, time) last reported
 
     @staticmethod
     def _udp(name: str, bind: tuple[str, int], remote: tuple[str, int]) -> UdpLink:
@@ -184,7 +229,7 @@ class ShimDaemon:
         pkt = self.enc.pack(msg)
         self._log(pkt)
         for ln in ([link] if link else self.links):
-            ln.outbox.append(pkt)
+            ln.queue(pkt)
 
     def flush(self) -> None:
         """Send everything queued on the UDP links."""
@@ -201,18 +246,31 @@ class ShimDaemon:
             ln = self._link_by_fd[fd]
             # A bounded batch per link: a peer that answers every reply at once (a
             # command ping-pong) must not starve the other link.
+            budget = MAX_BYTES_PER_POLL
             for _ in range(MAX_DATAGRAMS_PER_POLL):
+                if budget <= 0:
+                    break
                 try:
                     data, addr = ln.sock.recvfrom(65536)
                 except BlockingIOError:
                     break
                 except OSError:
                     break
-                ln.add_peer(addr)
-                for m in ln.parser.feed(data):
+                budget -= len(data)
+                if len(data) > MAX_DATAGRAM_IN:
+                    ln.oversized += 1
+                    continue
+                authentic = False
+                for m in ln.parser.feed_datagram(data):
+                    if ln.verifier is not None and ln.verifier.check(
+                            m.get_msgbuf()) is not Auth.OK:
+                        continue  # refused and counted; no answer, no effect, not logged
+                    authentic = True
                     ln.received += 1
                     self._log(m.get_msgbuf())
                     self.handle(m, ln)
+                if authentic:  # only a sender of valid (and, if signing, signed) frames
+                    ln.add_peer(addr)
         self.flush()
 
     # -- incoming ---------------------------------------------------------------------
@@ -234,13 +292,16 @@ class ShimDaemon:
             raw = bytes(m.get_msgbuf())
             for other in self.links:
                 if other is not link:
-                    other.outbox.append(raw)
+                    other.queue(raw)
             self.forwarded += 1
         return mine
 
     def handle(self, m: mavlink.MAVLink_message, link: UdpLink) -> None:
         """Dispatch one message from a UDP link."""
         if not self.route(m, link):
+            ts = getattr(m, "target_system", None)
+            if ts is not None and ts != self.sysid:
+                self.foreign_ignored += 1  # another system's: forwarded, never acted on
             return
         mid = m.get_msgId()
         if mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
@@ -251,11 +312,17 @@ class ShimDaemon:
                 self.vision_rejected += 1
         elif mid in (mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
                      mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ, mavlink.MAVLINK_MSG_ID_PARAM_SET):
-            if m.target_system in (0, self.sysid) and m.target_component in (0, self.compid):
-                self.handle_param(m, link)
+            if m.target_component not in (0, self.compid):
+                return
+            if mid == mavlink.MAVLINK_MSG_ID_PARAM_SET and m.target_system != self.sysid:
+                self.foreign_ignored += 1  # a write must name this system, not all
+                return
+            self.handle_param(m, link)
         elif mid in (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT):
-            if m.target_system not in (0, self.sysid) or m.target_component not in (
-                    0, self.compid):
+            if m.target_component not in (0, self.compid):
+                return
+            if m.target_system == 0 and m.command not in BROADCAST_COMMANDS:
+                self.foreign_ignored += 1  # a broadcast may ask, not fly (as PX4)
                 return
             out = self.command(m, link)
             self.send(mavlink.MAVLink_command_ack_message(
@@ -267,23 +334,31 @@ class ShimDaemon:
                 msg, ln = self._deferred.pop(0)
                 self.send(msg, ln)
         elif mid in MISSION_MSGS:
-            if m.target_system in (0, self.sysid) and m.target_component in (0, self.compid):
-                for out in self.handle_mission(m):
-                    self.send(out, link)
+            if m.target_component not in (0, self.compid):
+                return
+            if m.target_system != self.sysid and mid in MISSION_WRITES:
+                self.foreign_ignored += 1  # a mission change must name this system
+                return
+            for out in self.handle_mission(m):
+                self.send(out, link)
         elif mid == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
-            if m.target_system in (0, self.sysid):
-                at = attitude_target(m, self.time_usec)
-                if at is None:
-                    self.setpoints_rejected += 1
-                else:
-                    self.core.commander.attitude_input(at)
+            at = attitude_target(m, self.time_usec)
+            if at is None:
+                self.setpoints_rejected += 1
+            else:
+                self.core.commander.attitude_input(at)
         elif mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
-            if m.target_system in (0, self.sysid):
-                sp = offboard_setpoint(m, self.time_usec, self.core)
-                if sp is None:
-                    self.setpoints_rejected += 1
-                else:
-                    self.core.commander.offboard_input(sp)
+            sp = offboard_setpoint(m, self.time_usec, self.core)
+            if sp is None:
+                self.setpoints_rejected += 1
+                return
+            fence = self.geofence().check(sp.pos_ned_m)
+            if not fence.inside:
+                self.geofence_rejected += 1  # ignored: the last good setpoint stays
+                self._security_text("geofence", self.geofence_rejected,
+                                    f"{fence.reason}: setpoint ignored")
+                return
+            self.core.commander.offboard_input(sp)
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
             if m.tc1 == 0:  # a request: answer with our clock (sim time, ns)
                 self.send(mavlink.MAVLink_timesync_message(self.time_usec * 1000, m.ts1), link)
@@ -366,6 +441,10 @@ class ShimDaemon:
             alt = m.param7 if mid_is_long(m) else m.z
             home_alt = core.params["NAV_HOME_ALT"]
             rel = (alt - home_alt) if math.isfinite(alt) else math.nan
+            climb = rel if math.isfinite(rel) else core.params["MIS_TAKEOFF_ALT"]
+            fence = self.geofence().check((math.nan, math.nan, cmd.home_ned_m[2] - climb))
+            if not fence.inside:
+                return Outcome(Result.DENIED, f"Takeoff denied: {fence.reason}")
             return cmd.takeoff(core.status(), rel)
         if c == mavlink.MAV_CMD_NAV_LAND:
             return cmd.land()
@@ -374,6 +453,9 @@ class ShimDaemon:
         if c == mavlink.MAV_CMD_DO_REPOSITION:
             return self.reposition(m)
         if c == mavlink.MAV_CMD_MISSION_START:
+            fenced = self._mission_fence()
+            if not fenced.inside:
+                return Outcome(Result.DENIED, f"Mission denied: {fenced.reason}")
             if m.param1 >= 0 and int(m.param1) < len(cmd.mission):
                 cmd.mission_idx = int(m.param1)
             return cmd.start_mission(core.status())
@@ -384,6 +466,10 @@ class ShimDaemon:
         if c == mavlink.MAV_CMD_DO_SET_MODE:
             if not int(m.param1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return Outcome(Result.UNSUPPORTED, "Only PX4 custom modes are supported")
+            if (int(m.param2), int(m.param3)) == (4, 4):  # AUTO.MISSION: fence its legs
+                fenced = self._mission_fence()
+                if not fenced.inside:
+                    return Outcome(Result.DENIED, f"Mission denied: {fenced.reason}")
             return cmd.set_mode(int(m.param2), int(m.param3), core.status())
         if c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             return self.request_message(int(m.param1), link)
@@ -419,12 +505,57 @@ class ShimDaemon:
                                       alt if math.isfinite(alt) else math.nan)
         if any(math.isfinite(v) and abs(v) > 10_000.0 for v in tgt):
             return Outcome(Result.DENIED, "Reposition denied: target too far from home")
+        fence = self.geofence().check(tgt)
+        if not fence.inside:
+            return Outcome(Result.DENIED, f"Reposition denied: {fence.reason}")
         out = cmd.hold((here[0] if math.isnan(tgt[0]) else tgt[0],
                         here[1] if math.isnan(tgt[1]) else tgt[1],
                         here[2] if math.isnan(tgt[2]) else tgt[2]))
         if out.ok and math.isfinite(m.param4):
             cmd.yaw_sp_rad = math.remainder(math.radians(float(m.param4)), 2 * math.pi)  # deg
         return out
+
+    # -- geofence (issue 8) --------------------------------------------------------------
+    def geofence(self) -> Geofence:
+        """The geofence of the current parameters about the commander's home."""
+        return geofence_of(self.core.params, self.core.commander.home_ned_m)
+
+    def _mission_legs_home(self) -> tuple[float, float, float]:
+        p = self.core.params
+        return p["NAV_HOME_LAT"], p["NAV_HOME_LON"], p["NAV_HOME_ALT"]
+
+    def _fence_item(self, item: MissionItem) -> int:
+        """MissionServer's extra check of an uploaded item: MAV_MISSION_DENIED (with a
+        STATUSTEXT saying why) when its target is outside the geofence."""
+        leg = to_targets([item], self._mission_legs_home(), 1.0)[0]
+        fence = self.geofence().check(leg.target_ned_m)
+        if fence.inside:
+            return int(mavlink.MAV_MISSION_ACCEPTED)
+        self.statustext(f"Mission item {item.seq}: {fence.reason}"[:50], severity=4)
+        return int(mavlink.MAV_MISSION_DENIED)
+
+    def _mission_fence(self) -> FenceCheck:
+        """The stored mission against the fence now (home may have moved at arming)."""
+        fence = self.geofence()
+        for leg in self.core.commander.mission:
+            got = fence.check(leg.target_ned_m)
+            if not got.inside:
+                return FenceCheck(False, f"item {leg.seq}: {got.reason}")
+        return FenceCheck(True)
+
+    def _security_text(self, kind: str, count: int, text: str) -> None:
+        """A WARNING STATUSTEXT about refused input, at most one per kind per
+        SECURITY_TEXT_PERIOD_US of sim time, and only when the count has grown."""
+        last_count, last_t = self._texted.get(kind, (0, -SECURITY_TEXT_PERIOD_US))
+        if count > last_count and self.time_usec - last_t >= SECURITY_TEXT_PERIOD_US:
+            self._texted[kind] = (count, self.time_usec)
+            self.statustext(text, severity=4)
+
+    def _security_texts(self) -> None:
+        for ln in self.links:
+            if ln.verifier is not None and ln.refused:
+                self._security_text(f"signing-{ln.name}", ln.refused,
+                                    f"Signing: {ln.refused} unsigned/bad msgs refused")
 
     def request_message(self, msgid: int, link: UdpLink) -> Outcome:
         """MAV_CMD_REQUEST_MESSAGE: send ``msgid`` once on the asking link."""
@@ -548,6 +679,8 @@ class ShimDaemon:
             self.send(self.build(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT))
         for out in self.missions.update(self.time_usec * 1e-6):
             self.send(out)
+        if self.ticks % 100 == 0:
+            self._security_texts()
         self._telemetry()
         self.flush()
         self.busy_s += time.perf_counter() - t0
@@ -592,6 +725,16 @@ class ShimDaemon:
                     self._on_sensor(m)
                 self._log(m.get_msgbuf())
 
+    def refusal_summary(self) -> str:
+        """Per link: unknown message ids, oversized datagrams, signature refusals."""
+        parts = []
+        for ln in self.links:
+            sig = (", signing " + " ".join(f"{a.value} {n}" for a, n in ln.verifier.counts.items()
+                                           if n) if ln.verifier is not None else "")
+            parts.append(f"{ln.name}: unknown ids {ln.parser.unknown_ids}, oversized "
+                         f"{ln.oversized}{sig}")
+        return "; ".join(parts)
+
     def close(self) -> None:
         """Close sockets and the log."""
         for ln in self.links:
@@ -604,6 +747,12 @@ class ShimDaemon:
 
 
 SETPOINT_LIMIT_M = 10_000.0
+# Mission messages that change what is stored or flown: they must name this system.
+MISSION_WRITES = {
+    mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+    mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+    mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
+}
 MISSION_MSGS = {
     mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
     mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
@@ -611,6 +760,12 @@ MISSION_MSGS = {
     mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
     mavlink.MAVLINK_MSG_ID_MISSION_ACK,
 }
+
+
+def geofence_of(params: ParamStore, home_ned_m: tuple[float, float, float]) -> Geofence:
+    """The geofence of ``GF_MAX_HOR_DIST`` / ``GF_MAX_VER_DIST`` [m] about ``home_ned_m``."""
+    return Geofence(GeofenceParams(params["GF_MAX_HOR_DIST"], params["GF_MAX_VER_DIST"]),
+                    home_ned_m)
 
 
 def attitude_target(m: mavlink.MAVLink_message, now_usec: int) -> AttitudeTarget | None:
@@ -689,6 +844,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-pipeline", action="store_true",
                    help="answer each HIL_SENSOR with outputs from that same sample")
     p.add_argument("--connect-timeout", type=float, default=60.0)
+    p.add_argument("--signing-key-file", default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the GCS link with the 32-byte key in FILE (64 "
+                        "hex digits or base64; default: the environment variable "
+                        "MONOFLIGHT_SIGNING_KEY, else no signing)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -703,13 +862,22 @@ def main(argv: list[str] | None = None) -> int:
     except ParamError as exc:
         print(f"autopilot: error: {exc}", file=sys.stderr)
         return 2
+    try:
+        key = load_key(args.signing_key_file)
+    except SigningKeyError as exc:
+        print(f"autopilot: error: signing key: {exc}", file=sys.stderr)
+        return 2
+    if key is not None:
+        log.info("GCS link: MAVLink 2 signing on (unsigned and wrongly signed messages are "
+                 "refused)")
     core = FlightCore(params)
     base = args.tlog_base_usec if args.tlog_base_usec is not None else int(time.time() * 1e6)
     tlog = TlogWriter(args.tlog, base) if args.tlog else None
     try:
         d = ShimDaemon(core, _hostport(args.sim), _hostport(args.onboard_bind),
                        _hostport(args.onboard_remote), _hostport(args.gcs_bind),
-                       _hostport(args.gcs_remote), tlog, pipeline=not args.no_pipeline)
+                       _hostport(args.gcs_remote), tlog, pipeline=not args.no_pipeline,
+                       signing_key=key)
     except OSError as exc:
         print(f"autopilot: error: cannot bind the MAVLink links: {exc}", file=sys.stderr)
         return 2
@@ -728,5 +896,8 @@ def main(argv: list[str] | None = None) -> int:
                  "bad packets: hil %d, %s", d.ticks, 1e6 * d.busy_s / max(1, d.ticks),
                  d.vision_accepted, d.vision_rejected, d.hil_parser.bad_packets,
                  ", ".join(f"{ln.name} {ln.parser.bad_packets}" for ln in d.links))
+        log.info("refused: %s; setpoints rejected %d, outside the geofence %d; for other "
+                 "systems %d", d.refusal_summary(), d.setpoints_rejected, d.geofence_rejected,
+                 d.foreign_ignored)
     return 0
 

@@ -38,6 +38,12 @@ class Parser:
     about half of pymavlink's byte-by-byte ``parse_buffer``. A frame that fails to
     decode (bad CRC, unknown id, wrong length) is counted and the parser resynchronises
     one byte further on, so one bad packet never costs the good ones after it.
+
+    A frame with a message id this dialect does not know is dropped and counted in
+    ``unknown_ids`` (pymavlink would hand it on as an unchecked ``MAVLink_unknown``: its CRC
+    cannot be checked without the id's CRC_EXTRA, so random bytes pass as such frames).
+    :meth:`feed_datagram` is for links whose datagrams hold whole frames (UDP): a frame cut
+    short at the end of a datagram is bad, not the start of the next datagram.
     """
 
     MAX_BUFFER = 1 << 20
@@ -47,6 +53,7 @@ class Parser:
         self.mav.robust_parsing = True
         self.bad_packets = 0
         self.garbage_bytes = 0
+        self.unknown_ids = 0
         self._buf = b""
 
     @property
@@ -61,16 +68,31 @@ class Parser:
         i, n = 0, len(buf)
         in_garbage = False
         decode = self.mav.decode
+        known = mavlink.mavlink_map
         while i < n:
             b = buf[i]
             if b == 0xFD:
                 if n - i < 3:
                     break
                 total = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
+                if n - i >= 10 and (buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16) not in known:
+                    self.unknown_ids += 1
+                    if not in_garbage:
+                        self.bad_packets += 1
+                        in_garbage = True
+                    i += 1
+                    continue
             elif b == 0xFE:
                 if n - i < 2:
                     break
                 total = 8 + buf[i + 1]
+                if n - i >= 6 and buf[i + 5] not in known:
+                    self.unknown_ids += 1
+                    if not in_garbage:
+                        self.bad_packets += 1
+                        in_garbage = True
+                    i += 1
+                    continue
             else:
                 if not in_garbage:
                     self.bad_packets += 1
@@ -94,6 +116,17 @@ class Parser:
             self.bad_packets += 1
             rest = b""
         self._buf = rest
+        return out
+
+    def feed_datagram(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Parse one whole datagram: what is left of a frame cut short at its end is bad
+        (counted) and the frames after its start are still found."""
+        out = self.feed(data)
+        while self._buf:
+            rest, self._buf = self._buf, b""
+            self.bad_packets += 1
+            self.garbage_bytes += 1
+            out += self.feed(rest[1:])
         return out
 
 

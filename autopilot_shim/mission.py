@@ -10,6 +10,7 @@ refuses it. ``to_targets`` turns stored items into local-NED mission legs.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from autopilot_shim.mav import mavlink
@@ -124,8 +125,12 @@ def to_targets(items: list[MissionItem], home: tuple[float, float, float],
 class MissionServer:
     """Server side of the mission protocol for one vehicle (mission type MISSION only)."""
 
-    def __init__(self, sysid: int, compid: int) -> None:
+    def __init__(self, sysid: int, compid: int,
+                 item_check: Callable[[MissionItem], int] | None = None) -> None:
         self.sysid, self.compid = sysid, compid
+        # A further MAV_MISSION_RESULT check of each uploaded item after check_item (the
+        # shell's geofence); anything but MAV_MISSION_ACCEPTED ends the upload with it.
+        self.item_check = item_check
         self.items: list[MissionItem] = []
         self.current = 0
         self.changed = False  # set when a new mission was stored (the commander reloads it)
@@ -167,6 +172,8 @@ class MissionServer:
         if item.seq != expected:
             return [self._request(expected)]  # out of order: ask again for the one we need
         result = check_item(item)
+        if result == M.MAV_MISSION_ACCEPTED and self.item_check is not None:
+            result = self.item_check(item)
         if result != M.MAV_MISSION_ACCEPTED:
             self._up_count = 0
             return [self._ack(peer, result)]

@@ -107,6 +107,11 @@ _TABLE: list[Param] = [
        "estimate (vision lost) this long: land (meanwhile level, holding the baro height)"),
     _p("RTL_RETURN_ALT", 3.0, 0.5, 100.0, "m", "Return-to-launch height above home"),
     _p("NAV_ACC_RAD", 0.2, 0.05, 10.0, "m", "Acceptance radius of targets"),
+    # Geofence (issue 8): targets outside are refused (mission items, reposition, offboard)
+    _p("GF_MAX_HOR_DIST", 0.0, 0.0, 10_000.0, "m", "Geofence: largest horizontal distance "
+       "of a target from home (0: no limit)"),
+    _p("GF_MAX_VER_DIST", 0.0, 0.0, 10_000.0, "m", "Geofence: largest height of a target "
+       "above home (0: no limit)"),
     # Attitude and rate loop
     _p("MC_ROLL_P", 6.5, 0.0, 30.0, "1/s", "Roll attitude gain"),
     _p("MC_PITCH_P", 6.5, 0.0, 30.0, "1/s", "Pitch attitude gain"),

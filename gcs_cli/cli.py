@@ -32,6 +32,7 @@ from gcs_cli.log_cli import add_log_parser
 from gcs_cli.px4_modes import ALIASES, mode_names
 from gcs_cli.vehicle import (
     MAV_COMP_ID_VIO,
+    SIGNING_KEY_ENV,
     Action,
     Connection,
     Mission,
@@ -43,6 +44,7 @@ from gcs_cli.vehicle import (
     VehicleStatus,
     Vslam,
     VslamStatus,
+    load_signing_key,
 )
 
 EXIT_OK = 0
@@ -103,7 +105,11 @@ def _vehicle(handler: Handler, default_timeout_s: float) -> Callable[[argparse.N
             return _fail(args, "invalid_argument", f"--timeout {timeout_s}: must be > 0", "",
                          EXIT_USAGE)
         try:
-            with Connection(args.connect, args.sysid) as conn:
+            key = load_signing_key(getattr(args, "signing_key_file", None))
+        except ValueError as exc:
+            return _fail(args, "invalid_argument", f"signing key: {exc}", "", EXIT_USAGE)
+        try:
+            with Connection(args.connect, args.sysid, signing_key=key) as conn:
                 text, data = handler(conn, args, timeout_s)
         except VehicleError as exc:
             return _fail(args, exc.result.value, exc.message, exc.reason,
@@ -136,6 +142,9 @@ def add_common_options(p: argparse.ArgumentParser, suppress: bool) -> None:
                    help="give up after S seconds (default: per command)")
     p.add_argument("--json", action="store_true", default=d(False),
                    help="machine-readable output (one JSON object)")
+    p.add_argument("--signing-key-file", default=d(None), metavar="FILE",
+                   help="sign the link (MAVLink 2 signing) with the 32-byte key in FILE (64 "
+                        f"hex digits or base64); default: ${SIGNING_KEY_ENV} if set")
 
 
 def _common_parent() -> argparse.ArgumentParser:
@@ -418,7 +427,11 @@ def _record(args: argparse.Namespace) -> int:
     end_s = time.monotonic() + args.duration if args.duration else math.inf
     interrupted = False
     try:
-        with Connection(args.connect, args.sysid) as conn:
+        key = load_signing_key(getattr(args, "signing_key_file", None))
+    except ValueError as exc:
+        return _fail(args, "invalid_argument", f"signing key: {exc}", "", EXIT_USAGE)
+    try:
+        with Connection(args.connect, args.sysid, signing_key=key) as conn:
             rec = Recorder(conn, args.file)
             rec.start()
             if not args.json:

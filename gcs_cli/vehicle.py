@@ -22,6 +22,8 @@ position is latitude/longitude [deg] and altitude AMSL [m].
 
 from __future__ import annotations
 
+import base64
+import binascii
 import math
 import os
 import struct
@@ -59,6 +61,8 @@ LANDED_STATES = {0: "unknown", 1: "on ground", 2: "in air", 3: "taking off", 4: 
 FORCE_DISARM_MAGIC = 21196.0
 VS_STATE_NAMES = {v: k for k, v in VS_STATE_CODES.items()}
 VS_QUAL_NAMES = {v: k for k, v in VS_QUAL_CODES.items()}
+SIGNING_KEY_ENV = "MONOFLIGHT_SIGNING_KEY"  # the same variable the autopilot reads
+SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink signing timestamps count from 2015-01-01
 
 
 class Result(Enum):
@@ -123,6 +127,41 @@ class VslamError(VehicleError):
 
 
 # -- the link ----------------------------------------------------------------------------
+def parse_signing_key(text: str, source: str) -> bytes:
+    """A 32-byte MAVLink 2 signing key from 64 hex digits or base64 (whitespace ignored);
+    ValueError naming ``source`` otherwise."""
+    s = "".join(text.split())
+    if len(s) == 64 and all(c in "0123456789abcdefABCDEF" for c in s):
+        return bytes.fromhex(s)
+    try:
+        raw = base64.b64decode(s, validate=True)
+    except (binascii.Error, ValueError):
+        raw = b""
+    if len(raw) != 32:
+        raise ValueError(f"{source}: not a 32-byte signing key (expected 64 hex digits or "
+                         "the base64 of 32 bytes)")
+    return raw
+
+
+def load_signing_key(path: str | None, env: dict[str, str] | None = None) -> bytes | None:
+    """The signing key from the file ``path``, else from the environment variable
+    :data:`SIGNING_KEY_ENV`; None when neither is given. ValueError naming the file or
+    variable when it is unusable. (Never from a command-line literal: command lines are
+    visible to every user of the machine.)"""
+    if path is not None:
+        try:
+            text = Path(path).read_text(encoding="ascii")
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: not a text file (expected hex or base64)") from None
+        return parse_signing_key(text, str(path))
+    value = (os.environ if env is None else env).get(SIGNING_KEY_ENV)
+    if value is None:
+        return None
+    return parse_signing_key(value, f"environment variable {SIGNING_KEY_ENV}")
+
+
 def normalize_url(url: str) -> str:
     """The pymavlink form of a connection URL.
 
@@ -193,7 +232,8 @@ class Connection:
     """
 
     def __init__(self, url: str, sysid: int = 1, *, gcs_sysid: int = GCS_SYSID,
-                 gcs_compid: int = GCS_COMPID, heartbeat_period_s: float = 1.0) -> None:
+                 gcs_compid: int = GCS_COMPID, heartbeat_period_s: float = 1.0,
+                 signing_key: bytes | None = None) -> None:
         self.url = url
         self.sysid = sysid
         self.gcs_sysid = gcs_sysid
@@ -208,6 +248,19 @@ class Connection:
         except OSError as exc:
             raise LinkError(Result.CONNECTION_ERROR,
                             f"cannot open {url}: {exc.strerror or exc}") from None
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                self._conn.close()
+                raise LinkError(Result.INVALID_ARGUMENT, "signing key: 32 bytes expected")
+            # MAVLink 2 signing: everything sent is signed, unsigned or wrongly signed
+            # messages from the vehicle are dropped (pymavlink checks them). The link id
+            # differs per process, so that two gcs commands at once are separate streams
+            # (each with its own increasing timestamps) for the vehicle.
+            self._conn.setup_signing(
+                signing_key, sign_outgoing=True, allow_unsigned_callback=None,
+                link_id=os.getpid() & 0xFF,
+                initial_timestamp=int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000))
+        self.signed = signing_key is not None
         self.heartbeat: Any = None  # the autopilot's last HEARTBEAT
         self.latest: dict[str, Any] = {}  # the autopilot's last message of each type
         self.texts: list[StatusText] = []
