@@ -61,6 +61,9 @@ class CompanionParams:
     min_init_height_m: VSLAM init only above this height [m] (the vehicle must fly).
     acceptance_m: waypoint acceptance radius [m].
     history_s: how much autopilot telemetry is kept for lookups [s].
+    scale_mode: ``"ekf"``: the scale EKF's lambda (the paper's); ``"ratio"``, for comparison:
+        lambda = h_v / h_p per frame, the map height over the latest pressure height above the
+        ground, no filter (the EKF still runs, for its pressure bias and its state).
     """
 
     init: InitParams = field(default_factory=InitParams)
@@ -74,6 +77,11 @@ class CompanionParams:
     min_init_height_m: float = 0.3
     acceptance_m: float = 0.15
     history_s: float = 3.0
+    scale_mode: str = "ekf"
+
+    def __post_init__(self) -> None:
+        if self.scale_mode not in ("ekf", "ratio"):
+            raise ValueError(f"scale_mode {self.scale_mode!r}: use 'ekf' or 'ratio'")
 
 
 @dataclass(frozen=True)
@@ -190,6 +198,9 @@ class CompanionCore:
         self._hold_alt_m = NAN
         self.last_h_v = NAN
         self._offboard_asked = 0
+        self._ground_plane_alt_m = NAN  # pressure altitude of the ground plane at the init [m]
+        # scale_mode "ratio": (lambda [map units / m], its variance) of the last frame
+        self.ratio_scale: tuple[float, float] = (NAN, NAN)
 
     def close(self) -> None:
         """Stop the mapper thread."""
@@ -413,6 +424,7 @@ class CompanionCore:
         else:
             b0 = hp0 - (h0_up + self.p.ground_clearance_m)
         p_z0 = hp0 - b0  # metric height of the first view above the ground
+        self._ground_plane_alt_m = b0
         if not all(math.isfinite(v) for v in (p_z0, h_v, h_v0)):
             self.init.finished(t_usec, False, "no pressure or map height")
             return
@@ -463,10 +475,15 @@ class CompanionCore:
         st = self.ekf.state()
         if not st.initialised or not (st.scale > 0):
             return None
-        pos = al.position_ned(p_map, st.scale)
+        scale, scale_var = st.scale, st.scale_var
+        if self.p.scale_mode == "ratio":
+            scale, scale_var = self.ratio_scale = self._height_ratio(t_usec, h_v)
+            if not scale > 0:
+                return None
+        pos = al.position_ned(p_map, scale)
         r_body = al.attitude_ned(_quat_to_rot(track.q_map_cam_wxyz))
         cov = np.full((6, 6), NAN)
-        cov[:3, :3] = al.covariance_ned(track.covariance, p_map, st.scale, st.scale_var)
+        cov[:3, :3] = al.covariance_ned(track.covariance, p_map, scale, scale_var)
         rot_cov = al.r_ned_map @ track.covariance[3:, 3:] @ al.r_ned_map.T
         cov[3:, 3:] = rot_cov
         cov[:3, 3:] = cov[3:, :3] = 0.0
@@ -475,6 +492,17 @@ class CompanionCore:
         self.last_vision = v
         self.sent += 1
         return v
+
+    def _height_ratio(self, t_usec: int, h_v: float) -> tuple[float, float]:
+        """scale_mode "ratio": lambda = h_v / h_p [map units / m] with h_p the latest pressure
+        height above the ground plane, and its variance from one pressure reading's noise;
+        NaN when there is no pressure or the height is below ``min_init_height_m``."""
+        b = self._baro.at(t_usec)
+        h_p = float(b) - self._ground_plane_alt_m if b is not None else NAN  # type: ignore[arg-type]
+        if not (math.isfinite(h_v) and h_p >= self.p.min_init_height_m):
+            return NAN, NAN
+        lam = h_v / h_p
+        return lam, (lam * self.p.ekf.pressure_noise_m / h_p) ** 2
 
     def _setpoint(self, dt_s: float, t_usec: int, track: TrackResult,
                   vision: VisionEstimate | None, height_sp_up_m: float,

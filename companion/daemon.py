@@ -132,7 +132,8 @@ class CompanionDaemon:
         self.args = args
         self.sysid = args.sysid
         self.lockstep = bool(args.sync)
-        self.core = CompanionCore(camera, CompanionParams(init=InitParams(climb_m=args.climb)),
+        self.core = CompanionCore(camera, CompanionParams(init=InitParams(climb_m=args.climb),
+                                                          scale_mode=args.scale_mode),
                                   threaded_mapper=not self.lockstep, seed=args.seed)
         self.mav = _Mav(self.sysid)
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -164,9 +165,12 @@ class CompanionDaemon:
         tr, st, v = out.track, self.core.ekf_state(), out.vision
         baro = self.core._baro.at(out.time_usec)
         vp = v.pos_ned_m if v is not None else (math.nan,) * 3
+        # the scale the vision position used: the EKF's, or the height ratio's (--scale-mode)
+        scale, scale_var = ((st.scale, st.scale_var) if self.core.p.scale_mode == "ekf"
+                            else self.core.ratio_scale)
         self.records.append([
             out.time_usec, VS_STATE_CODES[tr.state.value], VS_QUAL_CODES[tr.quality.value],
-            *tr.position_map, st.scale, st.scale_var, st.bias_m, st.bias_var,
+            *tr.position_map, scale, scale_var, st.bias_m, st.bias_var,
             float(st.converged), tr.n_keyframes, tr.n_map_points, tr.processing_time_s,
             self.core.reset_counter, math.nan if baro is None else float(baro),  # type: ignore[arg-type]
             float(v is not None), *vp, self.core.last_h_v])
@@ -595,6 +599,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency", type=float, default=0.05,
                    help="modelled frame-to-estimate latency in lockstep [s]")
     p.add_argument("--climb", type=float, default=0.3, help="VSLAM init climb [m]")
+    p.add_argument("--scale-mode", default="ekf", choices=["ekf", "ratio"],
+                   help="the map scale: the scale EKF (default, the paper's) or, for "
+                        "comparison, the plain ratio of map height to pressure height per "
+                        "frame")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--record", default="", metavar="FILE.npz",
                    help="write a per-frame record of the tracker and the EKF on exit")
