@@ -15,6 +15,7 @@ from typing import Any
 
 NAN = float("nan")
 Vec3 = tuple[float, float, float]
+MANUAL_TIMEOUT_S = 0.5  # stick input older than this is released (centred)
 
 
 class Result(IntEnum):
@@ -154,6 +155,24 @@ class Commander:
         self._leg_hold_s = -1.0
         self._no_pos_s = 0.0
         self._takeoff_then_altctl = False
+        self.manual_xy: tuple[float, float] = (0.0, 0.0)  # sticks: forward, right [-1, 1]
+        self._manual_usec = -1
+
+    def manual_input(self, forward: float, right: float) -> None:
+        """MANUAL_CONTROL sticks (pitch forward, roll right) in [-1, 1]. They fly the axes
+        that the mode leaves free (ALTCTL; OFFBOARD with height-only setpoints), as a
+        safety pilot would, for ``MANUAL_TIMEOUT_S`` after each message."""
+        f = forward if math.isfinite(forward) else 0.0
+        r = right if math.isfinite(right) else 0.0
+        self.manual_xy = (max(-1.0, min(1.0, f)), max(-1.0, min(1.0, r)))
+        self._manual_usec = self.time_usec
+
+    @property
+    def manual_fresh(self) -> bool:
+        """True while stick input is fresh (the flight core applies it only while x/y is
+        not controlled: ALTCTL, height-only setpoints, or no position estimate)."""
+        return (self._manual_usec >= 0
+                and self.time_usec - self._manual_usec <= MANUAL_TIMEOUT_S * 1e6)
 
     @property
     def xy_free(self) -> bool:

@@ -314,9 +314,18 @@ class FlightCore:
         if acc_sp is None:
             ref = self.ref.update(dt, cmd.pos_cmd_ned_m)
             if xy_free:
+                ax = ay = 0.0
+                if cmd.manual_fresh:
+                    # sticks: a horizontal acceleration in the heading frame (as ALTCTL)
+                    fwd, right = cmd.manual_xy
+                    a_max = self.params["MPC_ACC_HOR_MAX"]
+                    yaw = quat_yaw(self.att.q_wxyz)
+                    c, sn = math.cos(yaw), math.sin(yaw)
+                    ax = a_max * (c * fwd - sn * right)
+                    ay = a_max * (sn * fwd + c * right)
                 ref = RefState((pos[0], pos[1], ref.pos_ned_m[2]),
                                (vel[0], vel[1], ref.vel_ned_mps[2]),
-                               (0.0, 0.0, ref.acc_ned_mps2[2]))
+                               (ax, ay, ref.acc_ned_mps2[2]))
         else:  # OFFBOARD acceleration: the pseudo-control is the setpoint itself (eq. 16)
             self.ref.reset(pos, vel)
             ref = RefState(pos, vel, acc_sp)

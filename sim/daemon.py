@@ -12,6 +12,14 @@ at each such time the sim pauses, sends ``{"t_us": ...}`` (with the truth captur
 ``delay_us`` earlier when asked) and waits for ``{"done": true}`` before it sends the next
 HIL_SENSOR. Whatever the client sent to the autopilot meanwhile is therefore seen by the
 autopilot at exactly that sim time, however slow the machine is.
+
+Clients woken at the same instant are served in the order of their hello's ``rank``
+(default 0; a link proxy says 1 to see what the others sent at that instant). A reply may
+also say ``"drop": NAME`` (that client is gone: the fault driver killed it; it is removed
+instead of failing the run) and ``"accept": N`` (wait for N new sync clients now, e.g. a
+restarted companion; a periodic one is first woken at its next period). While the
+timeline has a vision dropout on, a client whose hello says ``"vision_source": true`` (the
+mocap) gets ``"truth": null``.
 """
 
 from __future__ import annotations
@@ -62,6 +70,8 @@ class SyncClient:
     period_us: int = 0
     delay_us: int = 0
     want_truth: bool = False
+    vision_source: bool = False  # a position source: no truth during a vision dropout
+    rank: int = 0
     buf: bytes = b""
 
     def next_wake(self) -> int:
@@ -177,18 +187,45 @@ class SimDaemon:
         assert self.hil is not None
         self.hil.setblocking(False)
 
-    def _add_client(self, conn: socket.socket) -> None:
+    def _add_client(self, conn: socket.socket, now_us: int = 0) -> None:
         c = SyncClient(name="?", sock=conn)
         hello = _recv_line(c, 10.0)
         c.name = str(hello.get("hello", "client"))
         c.period_us = int(hello.get("period_us", 0))
         c.delay_us = int(hello.get("delay_us", 0))
         c.want_truth = bool(hello.get("truth", False))
+        c.rank = int(hello.get("rank", 0))
+        c.vision_source = bool(hello.get("vision_source", False))
         c.wake_us = sorted(int(t) for t in hello.get("wake_us", []))
         if c.period_us > 0:
-            c.wake_us.append(int(hello.get("phase_us", 0)) + c.delay_us)
+            phase = int(hello.get("phase_us", 0))
+            # a late joiner starts at its first period whose sample time is still to come
+            k = max(0, -(-(now_us - phase) // c.period_us))
+            c.wake_us.append(phase + k * c.period_us + c.delay_us)
+            c.wake_us.sort()
         self.clients.append(c)
-        log.info("sync client %r connected", c.name)
+        self.clients.sort(key=lambda x: x.rank)
+        log.info("sync client %r connected%s", c.name,
+                 f" at t={now_us * 1e-6:.3f} s" if now_us else "")
+
+    def _accept_late(self, n: int, now_us: int, timeout_s: float = 60.0) -> None:
+        """Wait for ``n`` new sync clients (a restarted process) while the sim is paused."""
+        if self._sync_srv is None:
+            raise SimError("a sync client asked to accept new clients, but none are expected")
+        deadline = time.monotonic() + timeout_s
+        for _ in range(n):
+            r, _, _ = select.select([self._sync_srv], [], [], max(0.0, deadline - time.monotonic()))
+            if not r:
+                raise SimError(f"no new sync client within {timeout_s:.0f} s")
+            conn, _ = self._sync_srv.accept()
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._add_client(conn, now_us)
+
+    def _drop(self, name: str) -> None:
+        for c in [c for c in self.clients if c.name == name]:
+            self.clients.remove(c)
+            c.sock.close()
+            log.info("sync client %r dropped", name)
 
     # -- run --------------------------------------------------------------------------
     def _truth_at(self, time_usec: int) -> dict[str, Any] | None:
@@ -202,22 +239,38 @@ class SimDaemon:
         return None
 
     def _service_sync(self, t_us: int) -> None:
+        drop: list[str] = []
+        accept = 0
         for c in self.clients:
+            if c.name in drop:
+                continue
             while c.wake_us and c.wake_us[0] <= t_us:
                 wake = c.wake_us.pop(0)
                 msg: dict[str, Any] = {"t_us": t_us}
                 if c.want_truth:
-                    msg["truth"] = self._truth_at(t_us - c.delay_us)
-                c.sock.sendall((json.dumps(msg) + "\n").encode())
+                    msg["truth"] = (None if c.vision_source and self.sim.vision_blocked(t_us)
+                                    else self._truth_at(t_us - c.delay_us))
+                try:
+                    c.sock.sendall((json.dumps(msg) + "\n").encode())
+                except OSError as exc:
+                    raise SimError(f"sync client {c.name!r} disconnected ({exc})") from None
                 reply = _recv_line(c, self.answer_timeout_s)
+                if reply.get("drop"):
+                    drop.append(str(reply["drop"]))
+                accept += int(reply.get("accept", 0))
                 for w in reply.get("wake_us", []):
                     c.wake_us.append(int(w))
                 if c.period_us > 0:
                     c.wake_us.append(wake + c.period_us)
-                c.wake_us.sort()
+                c.wake_us = sorted(set(c.wake_us))  # one wake-up per time, however asked
                 if reply.get("stop"):
                     self._stop = True
                     self.stop_reason = f"stopped by {c.name}: {reply.get('reason', '')}".strip()
+                    return  # the client may be gone: wake nobody any more
+        for name in drop:
+            self._drop(name)
+        if accept:
+            self._accept_late(accept, t_us)
 
     def _send_sensors(self) -> None:
         s = self.sim.sensors()
@@ -428,7 +481,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             d.camera = CameraPublisher(args.camera, scenario.world, scenario.seed,
                                        args.camera_rate_hz, args.zenoh_listen,
-                                       args.zenoh_connect)
+                                       args.zenoh_connect,
+                                       poor_regions=scenario.poor_regions)
         except (CalibrationError, OSError) as exc:
             print(f"sim: error: camera: {exc}", file=sys.stderr)
             return 2

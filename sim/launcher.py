@@ -40,6 +40,14 @@ MAV_COMP_ID_VIO = 197
 MAV_CMD_VSLAM_INIT = 31010
 MAV_CMD_VSLAM_RESET = 31011
 VSLAM_INIT_AFTER_S = 5.0  # camera runs: VSLAM init this long after the take-off command
+# The safety pilot of camera runs (ScenarioDriver._pilot): stick gains on what it sees, the
+# acceleration of full stick (the autopilot's MPC_ACC_HOR_MAX), its input rate, and how long
+# after the VSLAM init command it keeps holding the vehicle.
+PILOT_KP = 1.0  # [1/s^2]
+PILOT_KD = 2.0  # [1/s]
+PILOT_ACC_MPS2 = 4.0
+PILOT_PERIOD_US = 100_000
+PILOT_AFTER_INIT_S = 6.0
 CAMERA_INIT_S = 6.0  # ... and the hover phase starts this much later than with mocap
 GCS_SYSID = 255
 GCS_COMPID = 190
@@ -157,6 +165,9 @@ class ScenarioDriver:
         self.sc = sc
         self.camera = camera
         self.vslam_reset_at_s = vslam_reset_at_s  # into the hover phase [s]
+        self._stage_due_us = int(sc.arm_at_s * 1e6)
+        self._pilot_home: tuple[float, float] | None = None
+        self.pilot_inputs = 0
         self.ports = ports
         self.timeout_s = answer_timeout_s
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -216,8 +227,51 @@ class ScenarioDriver:
                         "HEARTBEAT request")
         return bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
 
+    def on_wake(self, t_s: float, truth: dict[str, Any] | None) -> dict[str, Any]:
+        """One wake-up: the safety pilot's sticks when due, the flight plan's next step
+        when due; returns the reply for the sim."""
+        us = int(round(t_s * 1e6))
+        reply: dict[str, Any] = {"done": True}
+        wakes: list[int] = []
+        if self._pilot_on(t_s) and truth is not None:
+            self._pilot(truth)
+            wakes.append(us + PILOT_PERIOD_US)
+        if us >= self._stage_due_us:
+            reply = self.wake(t_s)
+            nxt = reply.get("wake_us", [])
+            self._stage_due_us = min(nxt) if nxt else 1 << 62
+        elif self._stage_due_us < 1 << 62:
+            wakes.append(self._stage_due_us)
+        reply["wake_us"] = sorted(set(wakes + list(reply.get("wake_us", []))))
+        return reply
+
+    def _pilot_on(self, t_s: float) -> bool:
+        """The safety pilot holds the vehicle from the take-off until VSLAM has taken over
+        (camera runs): the paper's operator flew it by hand until the map was made."""
+        return (self.camera and self.sc.takeoff_at_s <= t_s
+                <= self.sc.takeoff_at_s + VSLAM_INIT_AFTER_S + PILOT_AFTER_INIT_S)
+
+    def _pilot(self, truth: dict[str, Any]) -> None:
+        """MANUAL_CONTROL sticks from what the pilot sees (the true position and velocity):
+        keep the vehicle over the take-off point. The autopilot applies them only to the
+        axes its mode leaves free (ALTCTL, height-only setpoints)."""
+        p, v = truth["pos_ned_m"], truth["vel_ned_mps"]
+        if self._pilot_home is None:
+            self._pilot_home = (p[0], p[1])
+        ax = -PILOT_KP * (p[0] - self._pilot_home[0]) - PILOT_KD * v[0]
+        ay = -PILOT_KP * (p[1] - self._pilot_home[1]) - PILOT_KD * v[1]
+        w, x, y, z = truth["q_wxyz"]
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        c, sn = math.cos(yaw), math.sin(yaw)
+        fwd, right = (c * ax + sn * ay) / PILOT_ACC_MPS2, (-sn * ax + c * ay) / PILOT_ACC_MPS2
+        self.udp.sendto(self.enc.pack(mavlink.MAVLink_manual_control_message(
+            1, int(max(-1000, min(1000, 1000 * fwd))), int(max(-1000, min(1000, 1000 * right))),
+            500, 0, 0)), self.target)
+        self.pilot_inputs += 1
+
     def wake(self, t_s: float) -> dict[str, Any]:
-        """Act at sim time ``t_s``; returns the reply for the sim (more wake times, stop)."""
+        """The flight plan's step at sim time ``t_s``; returns the reply for the sim (more
+        wake times, stop)."""
         sc = self.sc
         us = int(round(t_s * 1e6))
         if self.stage == "altctl":  # camera runs: no position before VSLAM, fly on height
@@ -283,13 +337,15 @@ class ScenarioDriver:
         s = socket.create_connection(("127.0.0.1", sync_port), timeout=30)
         s.settimeout(None)
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        hello = {"hello": "scenario", "wake_us": [int(self.sc.arm_at_s * 1e6)]}
+        # the pilot sees the truth of the step before each wake-up (the latest recorded)
+        hello = {"hello": "scenario", "wake_us": [int(self.sc.arm_at_s * 1e6)],
+                 "truth": self.camera, "delay_us": 1000}
         s.sendall((json.dumps(hello) + "\n").encode())
         f = s.makefile("rb")
         try:
             for line in f:
                 msg = json.loads(line)
-                reply = self.wake(msg["t_us"] * 1e-6)
+                reply = self.on_wake(msg["t_us"] * 1e-6, msg.get("truth"))
                 s.sendall((json.dumps(reply) + "\n").encode())
                 if reply.get("stop"):
                     break

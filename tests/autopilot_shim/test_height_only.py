@@ -146,3 +146,31 @@ def test_vision_loss_levels_then_lands_and_the_height_does_not_jump():
     assert "Position lost: landing" in events
     assert cmd.sub_mode == AutoSubMode.LAND or not cmd.armed
     assert math.isfinite(core.estimate()[0][2])
+
+
+@pytest.mark.parametrize("fwd, right, sign_pitch, sign_roll", [
+    (0.5, 0.0, -1, 0), (-0.5, 0.0, 1, 0), (0.0, 0.5, 0, 1), (0.0, -0.5, 0, -1)])
+def test_safety_pilot_sticks_fly_the_free_axes(fwd, right, sign_pitch, sign_roll):
+    # GIVEN a core flying ALTCTL without position (heading north)
+    core, t = _aligned_core()
+    cmd = core.commander
+    assert cmd.set_mode(MainMode.ALTCTL, 0, core.status()).ok
+    assert cmd.arm(core.status()).ok and cmd.takeoff(core.status(), 1.0).ok
+    # WHEN a pilot's MANUAL_CONTROL sticks arrive
+    for _ in range(100):
+        t += 1000
+        cmd.manual_input(fwd, right)
+        core.tick(sample(t, 0.0, t % 20_000 == 0))
+    # THEN the attitude setpoint tilts that way (forward stick: nose down, right: roll right)
+    roll, pitch, _ = quat_to_euler(core.last_q_sp)
+    for angle, sign in ((pitch, sign_pitch), (roll, sign_roll)):
+        if sign == 0:
+            assert abs(angle) < 1e-6
+        else:
+            assert sign * angle > math.radians(5)
+    # AND released sticks (none for 0.5 s) level it again
+    for _ in range(600):
+        t += 1000
+        core.tick(sample(t, 0.0, t % 20_000 == 0))
+    roll, pitch, _ = quat_to_euler(core.last_q_sp)
+    assert abs(roll) < 1e-6 and abs(pitch) < 1e-6
