@@ -7,7 +7,9 @@ THEN the vehicle holds at least as well as the paper's indoor row (x/y 0.069 m, 
      the scale EKF is right to 2 % two seconds after the init climb, the pressure bias to
      5 cm, and the report carries the scale and VSLAM sections;
 AND in a second flight a VSLAM reset from the ground re-initialises without the autopilot's
-     position jumping by more than 0.1 m, and the vehicle keeps hovering.
+     position jumping by more than 0.1 m, and the vehicle keeps hovering;
+AND outdoors (3.3 m over grass and stones, 3.4 m/s wind, turbulence and gusts) it stays
+     within the paper's outdoor row (x/y 0.44 m, z 0.11 m) and does not crash.
 """
 
 import json
@@ -17,10 +19,9 @@ import sys
 import pytest
 
 
-def fly(out, *extra):
-    argv = [sys.executable, "-m", "sim.launcher", "run", "--scenario",
-            "scenarios/hover_indoor.json", "--vision", "camera", "--speed", "0", "--isolated",
-            "--out", str(out), *extra]
+def fly(out, *extra, scenario="scenarios/hover_indoor.json"):
+    argv = [sys.executable, "-m", "sim.launcher", "run", "--scenario", scenario,
+            "--vision", "camera", "--speed", "0", "--isolated", "--out", str(out), *extra]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads((out / "report.json").read_text())
@@ -67,3 +68,16 @@ def test_vslam_reset_in_flight_does_not_jump(reset):
     assert r["vision_back_after_s"] < 4.0
     assert r["truth_excursion_m"] < 0.5  # the re-init climb (0.3 m) and back
     assert reset["stop_reason"].endswith("landed and disarmed")
+
+
+@pytest.fixture(scope="module")
+def outdoor(tmp_path_factory):
+    return fly(tmp_path_factory.mktemp("cam") / "outdoor",
+               scenario="scenarios/hover_outdoor.json")
+
+
+def test_outdoor_hover_on_the_camera_within_the_papers_outdoor_row(outdoor):
+    assert not outdoor["crashed"], outdoor["crash_reason"]
+    assert outdoor["hover_rms_m"]["xy"] <= 0.44
+    assert outdoor["hover_rms_m"]["z"] <= 0.11
+    assert outdoor["scale"]["error_pct"] < 5.0
