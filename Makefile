@@ -11,9 +11,10 @@ $(BIN)/sitl: pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $@
 
-# Main job: a full SITL flight of the embedded default scenario (no Docker needed).
+# Main job: a full SITL flight of the embedded default scenario on the companion's own
+# estimate (rendered camera, VSLAM, scale EKF; no Docker needed).
 flight: $(BIN)/sitl
-	$(BIN)/sitl run --scenario scenarios/hover_indoor.json --vision mocap --speed 0 --out out/hover_indoor
+	$(BIN)/sitl run --scenario scenarios/hover_indoor.json --vision camera --speed 0 --out out/hover_indoor
 
 # Tests, lint and types (what CI runs).
 test: $(BIN)/sitl
