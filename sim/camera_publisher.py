@@ -15,7 +15,7 @@ import zenoh
 from sim.camera import CameraFrame, CameraRenderer
 from sim.keys import camera_frame_key, zenoh_config
 from sim.plant import Truth
-from sim.world import WorldConfig, make_world
+from sim.world import PoorRegion, WorldConfig, make_world
 from vision.camera import CameraModel
 
 
@@ -24,9 +24,9 @@ class CameraPublisher:
 
     def __init__(self, calib_path: str | Path, world_kind: str, seed: int, rate_hz: float,
                  listen: list[str] | None = None, connect: list[str] | None = None,
-                 name: str = "down") -> None:
+                 name: str = "down", poor_regions: tuple[PoorRegion, ...] = ()) -> None:
         calib = CameraModel.load(calib_path)
-        world = make_world(WorldConfig(kind=world_kind, seed=seed))
+        world = make_world(WorldConfig(kind=world_kind, seed=seed, poor_regions=poor_regions))
         self.renderer = CameraRenderer(calib, world, seed=seed + 1)
         self.period_usec = int(round(1e6 / rate_hz))
         self.next_usec = 0

@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     sync.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     hello = {"hello": "mocap", "period_us": int(round(1e6 / args.rate_hz)),
              "delay_us": int(round(args.latency * 1e6)), "phase_us": 0, "truth": True,
-             "pid": os.getpid()}
+             "vision_source": True, "pid": os.getpid()}
     sync.sendall((json.dumps(hello) + "\n").encode())
     udp.settimeout(0.5)
     parser = Parser()

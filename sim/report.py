@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from sim.mav import mavlink
-from sim.scenario import Scenario
+from sim.scenario import FAULT_KINDS, FORCE_KINDS, Scenario
 
 AXES = ("x", "y", "z")
 RECOVERY_S = 6.0  # after a disturbance ends, this long is response, not hover
@@ -65,11 +65,12 @@ def _rms(a: np.ndarray) -> float:
 def hover_mask(t_s: np.ndarray, sc: Scenario) -> np.ndarray:
     """Samples inside the hover phase and outside every push/pull response.
 
-    Gusts stay in: they are the outdoor environment the hover RMS is measured in.
+    Gusts stay in: they are the outdoor environment the hover RMS is measured in (as do the
+    faults of ``sitl faults``: a hover with a vision dropout is measured with it).
     """
     m = (t_s >= sc.hover_start_s) & (t_s < sc.land_at_s)
     for d in sc.timeline:
-        if d.kind == "gust":
+        if d.kind not in FORCE_KINDS:
             continue
         a = sc.hover_start_s + d.t_s
         b = sc.hover_start_s + d.end_s + RECOVERY_S
@@ -80,7 +81,7 @@ def hover_mask(t_s: np.ndarray, sc: Scenario) -> np.ndarray:
 def disturbance_metrics(t_s: np.ndarray, err: np.ndarray, sc: Scenario) -> list[dict[str, Any]]:
     """Peak deviation, settling time and overshoot after each force disturbance."""
     out: list[dict[str, Any]] = []
-    events = list(sc.timeline)
+    events = [d for d in sc.timeline if d.kind not in FAULT_KINDS]
     for i, d in enumerate(events):
         if d.kind == "gust":
             continue

@@ -4,36 +4,53 @@ Times: ``arm_at_s`` is sim time; take-off follows arming at once; the hover phas
 ``settle_s`` after take-off and lasts ``hover_s``; timeline event times ``t_s`` count
 from the start of the hover phase (as the paper's Fig. 10 axes do); landing follows the
 hover phase.
+
+Faults on the timeline (``sitl faults``): ``vision_dropout`` (the sim hands the position
+source no truth for ``duration_s``: the mocap sends nothing) and ``baro_step`` (the pressure
+sensor reads ``offset_m`` higher, as pressure altitude, from ``t_s`` for ``duration_s``, or to
+the end when no duration is given). ``poor_regions`` put textureless rectangles on the
+camera's ground.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from sim.config import load_validated
+from sim.config import ConfigError, load_validated
 from sim.plant import GeoOrigin, WindConfig
 
+if TYPE_CHECKING:
+    from sim.world import PoorRegion
+
 AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+FORCE_KINDS = ("impulse", "hold_force")
+FAULT_KINDS = ("vision_dropout", "baro_step")
 
 
 @dataclass(frozen=True)
 class Disturbance:
-    """A scripted event: force [N] on a NED axis (impulse or held) or a cosine gust."""
+    """A scripted event: force [N] on a NED axis (impulse or held), a cosine gust, or a
+    fault: a vision dropout of ``duration_s``, a pressure-altitude step of ``offset_m`` [m]
+    (for ``duration_s``; 0: to the end)."""
 
     t_s: float
-    kind: str  # "impulse" | "hold_force" | "gust"
+    kind: str  # "impulse" | "hold_force" | "gust" | "vision_dropout" | "baro_step"
     axis: int = 0
     force_n: float = 0.0
     duration_s: float = 0.0
     gust_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rise_s: float = 1.0
     hold_s: float = 0.0
+    offset_m: float = 0.0
 
     @property
     def end_s(self) -> float:
-        """End of the event relative to the hover start [s]."""
+        """End of the event relative to the hover start [s] (inf: lasts to the end)."""
+        if self.kind == "baro_step" and self.duration_s <= 0.0:
+            return math.inf
         if self.kind == "gust":
             return self.t_s + 2 * self.rise_s + self.hold_s
         return self.t_s + self.duration_s
@@ -49,6 +66,7 @@ class Scenario:
     seed: int = 0
     airframe: str = "airframes/pelican.json"
     world: str = "indoor"
+    poor_regions: tuple[PoorRegion, ...] = ()
     home: GeoOrigin = field(default_factory=GeoOrigin)
     arm_at_s: float = 2.0
     settle_s: float = 8.0
@@ -100,7 +118,23 @@ def _disturbance(d: dict[str, Any]) -> Disturbance:
         gust_ned_mps=tuple(d.get("gust_ned_mps", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
         rise_s=float(d.get("rise_s", 1.0)),
         hold_s=float(d.get("hold_s", 0.0)),
+        offset_m=float(d.get("offset_m", 0.0)),
     )
+
+
+def _poor_regions(items: list[dict[str, Any]], source: str) -> tuple[PoorRegion, ...]:
+    if not items:
+        return ()
+    from sim.world import PoorRegion  # cv2: only when a scenario has poor regions
+
+    out = []
+    for i, r in enumerate(items):
+        try:
+            out.append(PoorRegion(r["kind"], float(r["north_min_m"]), float(r["north_max_m"]),
+                                  float(r["east_min_m"]), float(r["east_max_m"])))
+        except ValueError as exc:
+            raise ConfigError(f"{source}: poor_regions[{i}]: {exc}") from None
+    return tuple(out)
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
@@ -125,6 +159,7 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
         ),
         timeline=tuple(sorted((_disturbance(d) for d in data.get("timeline", [])),
                               key=lambda d: d.t_s)),
+        poor_regions=_poor_regions(data.get("poor_regions", []), source),
         source=source,
         **kw,
     )

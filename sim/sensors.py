@@ -31,6 +31,11 @@ def pressure_altitude_m(pressure_pa: float) -> float:
     return ISA_T0_K / ISA_LAPSE_K_PER_M * (1.0 - (pressure_pa / ISA_P0_PA) ** (1.0 / ISA_EXP))
 
 
+def isa_pressure_pa(pressure_alt_m: float) -> float:
+    """ISA static pressure [Pa] at a pressure altitude [m] (inverse of the above)."""
+    return ISA_P0_PA * (1.0 - ISA_LAPSE_K_PER_M * pressure_alt_m / ISA_T0_K) ** ISA_EXP
+
+
 class _Block:
     """Standard-normal numbers served one row at a time, refilled in blocks."""
 
@@ -159,6 +164,8 @@ class Barometer:
 
     The drift is a random walk in pressure, as the paper's pressure sensor shows a slow
     bias (section IV-C); the companion's scale EKF estimates it as the state ``b``.
+    ``alt_offset_m`` is a fault: the reading is shifted by this much pressure altitude [m]
+    (a step in the sensor's output, set by the sim from the scenario's timeline).
     """
 
     def __init__(self, spec: BaroSpec, rng: np.random.Generator) -> None:
@@ -170,6 +177,7 @@ class Barometer:
         self.drift_pa = 0.0
         self.pressure_pa = ISA_P0_PA
         self.temperature_degc = 15.0
+        self.alt_offset_m = 0.0
 
     @property
     def pressure_alt_m(self) -> float:
@@ -189,5 +197,8 @@ class Barometer:
         n = self._noise.next()
         self.drift_pa += self.spec.drift_random_walk_pa_per_sqrts * math.sqrt(self._dt_s) * n[0]
         self.pressure_pa = true_pressure_pa + self.drift_pa + self.spec.noise_pa * n[1]
+        if self.alt_offset_m != 0.0:
+            self.pressure_pa = isa_pressure_pa(pressure_altitude_m(self.pressure_pa)
+                                               + self.alt_offset_m)
         self.temperature_degc = true_temperature_degc + self.spec.temperature_noise_degc * n[2]
         return True

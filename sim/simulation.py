@@ -84,6 +84,7 @@ class Simulation:
         if self.mag.due(now) and self.mag.update(now, self.truth.q_wxyz):
             flags |= UPDATED_MAG
         if self.baro.due(now):
+            self.baro.alt_offset_m = self.disturbances.baro_offset_m(now * 1e-6)
             p_pa, t_degc = self.plant.air_data if self._truth is None else (
                 self._truth.pressure_pa, self._truth.temperature_degc)
             if self.baro.update(now, p_pa, t_degc):
@@ -98,6 +99,10 @@ class Simulation:
             temperature_degc=self.baro.temperature_degc,
             fields_updated=flags,
         )
+
+    def vision_blocked(self, time_usec: int) -> bool:
+        """True while the scenario's timeline has a vision dropout on at ``time_usec``."""
+        return self.disturbances.vision_blocked(time_usec * 1e-6)
 
     def prepare_step(self) -> None:
         """Work for the next step that does not need the motor commands (disturbances).
