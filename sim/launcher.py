@@ -26,6 +26,7 @@ from typing import IO, Any
 
 from sim.airframe import autopilot_params, load_airframe
 from sim.config import ConfigError
+from sim.experiments import add_experiments_parser, run_experiments
 from sim.mav import Encoder, Parser, mavlink
 from sim.report import build_report
 from sim.scenario import Scenario, load_scenario
@@ -454,7 +455,7 @@ def run(args: argparse.Namespace) -> int:
                      str(args.mocap_noise_m), "--latency", str(args.mocap_latency)),
         pin=not args.no_pin, vision=args.vision,
         companion_extra=("--latency", str(args.camera_latency), "--rate-hz",
-                         str(args.camera_rate_hz)))
+                         str(args.camera_rate_hz), *args.companion_arg))
     if camera:
         opt = replace(opt, sim_extra=opt.sim_extra + ("--camera-rate-hz",
                                                       str(args.camera_rate_hz)))
@@ -579,6 +580,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vslam-reset-at", type=float, default=math.nan, metavar="S",
                    help="with --vision camera: a VSLAM reset from the ground S seconds into "
                         "the hover phase (the report's vslam_reset says what followed)")
+    r.add_argument("--companion-arg", action="append", default=[], metavar="ARG",
+                   help="with --vision camera: one more companion argument, repeatable; "
+                        "write options as --companion-arg=--scale-mode=ratio")
     u = sub.add_parser("up", help="a long-running SITL for MAVSDK, MAVProxy, QGC and gcs")
     u.add_argument("--scenario", default=None, help="environment (wind, home) from a scenario")
     u.add_argument("--speed", type=float, default=1.0, help="1 = real time (default)")
@@ -591,6 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(VSLAM init from the ground: `gcs vslam init`)")
     u.add_argument("--no-router", action="store_true",
                    help="with --vision camera: do not start zenohd even when installed")
+    add_experiments_parser(sub)
     return p
 
 
@@ -608,6 +613,8 @@ def main(argv: list[str] | None = None) -> int:
         return run(args)
     if args.cmd == "up":
         return up(args)
+    if args.cmd == "experiments":
+        return run_experiments(args)
     return 2
 
 

@@ -1,0 +1,205 @@
+"""`sitl experiments` (issue 7): the paper's evaluation regenerated with one command.
+
+Pure parts without flights: the plan and its reproducing commands, Fig. 6 (the reference
+model's step response), the classification of a flight's outcome, the statistics and the
+comparison rule, and results.md / results.json written from fake reports (a crashed
+flight is reported with its reason, not dropped). The flights themselves: one smoke run of
+``sitl experiments --quick --only table1`` (one seed, short hovers, indoor and outdoor).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim import experiments as ex
+from sim.launcher import build_parser
+
+
+def test_fig6_step_uses_the_limit_and_arrives_without_overshoot():
+    f = ex.reference_step()
+    assert f["acc_limit_mps2"] == 4.0
+    assert 0.99 * 4.0 <= f["peak_acc_mps2"] <= 4.0 + 1e-9
+    assert f["peak_vel_mps"] <= f["vel_limit_mps"] + 1e-9
+    assert f["overshoot_m"] <= 1e-9
+    assert 0.5 < f["braking_from_s"] < f["t95_s"] < f["t99_s"] < 5.0
+    assert abs(f["final_error_m"]) < 1e-3
+    # it slows down in advance (the paper's negative acceleration), within the limit
+    assert -4.0 - 1e-9 <= min(f["acc_mps2"]) < -1.0
+
+
+def test_fig6_small_step_is_the_linear_eq15_response():
+    # |S| <= A / omega0^2 never touches the limits: p(t) = S (1 - (1 + w t) e^{-w t})
+    f = ex.reference_step(step_m=0.5, t_step_s=0.0, t_end_s=1.0)
+    w, t = f["omega0_rad_s"], 1.0
+    assert f["pos_m"][-1] == pytest.approx(0.5 * (1 - (1 + w * t) * math.exp(-w * t)), abs=1e-4)
+
+
+def test_plan_flies_every_experiment_with_the_camera_and_fixed_seeds(tmp_path):
+    specs = ex.plan(tmp_path, seeds=3)
+    ids = [s.run_id for s in specs]
+    assert len(ids) == len(set(ids))
+    count = {g: sum(s.group == g for s in specs) for g in ex.GROUPS}
+    assert count == {"table1": 6, "fig6": 0, "fig7": 3, "fig10": 3, "fusion_off": 6,
+                     "ratio_scale": 6}
+    assert sorted(s.seed for s in specs if s.group == "table1" and s.env == "outdoor") == [1, 2, 3]
+    parser = build_parser()
+    for s in specs:
+        argv = shlex.split(s.command(tmp_path / "runs" / s.run_id))
+        assert argv[0] == "sitl"
+        a = parser.parse_args(argv[1:])  # the shown command is one the launcher accepts
+        assert (a.cmd, a.vision, a.seed, a.isolated) == ("run", "camera", s.seed, True)
+        if s.group == "fusion_off":
+            assert json.loads(Path(a.extra_params).read_text()) == {"OBS_FUSION": 0}
+        else:
+            assert a.extra_params is None
+        assert a.companion_arg == (["--scale-mode=ratio"] if s.group == "ratio_scale" else [])
+    heights = sorted(json.loads(Path(s.scenario).read_text())["takeoff_alt_m"]
+                     for s in specs if s.group == "fig7")
+    assert heights == [1.0, 1.4, 2.0]
+    t1 = [s for s in specs if s.group == "table1"]
+    assert {s.scenario for s in t1} == {"scenarios/hover_indoor.json",
+                                       "scenarios/hover_outdoor.json"}
+
+
+def test_quick_plan_is_one_seed_with_short_hovers(tmp_path):
+    specs = ex.plan(tmp_path, seeds=5, quick=True)
+    assert {s.seed for s in specs} == {1}
+    for s in specs:
+        d = json.loads(Path(s.scenario).read_text())
+        assert d["hover_s"] <= 15.0
+        assert len(d.get("timeline", [])) <= (2 if s.env == "outdoor" else 1)
+
+
+REPORT_OK = {"crashed": False, "crash_reason": "", "stop_reason": "stopped by scenario: landed "
+             "and disarmed", "hover_phase_s": [16.5, 46.5],
+             "hover_rms_m": {"x": 0.01, "y": 0.02, "z": 0.003, "xy": 0.016},
+             "scale": {"true": 0.64, "estimate": 0.65, "error_pct": 1.5,
+                       "converged_after_s": 0.5, "error_pct_2s_after_init": 1.2,
+                       "initialised_at_s": 13.2},
+             "pressure_bias": {"true_m": 488.04, "estimate_m": 488.06, "error_m": 0.02},
+             "vslam": {"lost_s": 0.0, "vision_sent": 300}, "disturbances": []}
+
+
+@pytest.mark.parametrize("rc, report, stderr, timed_out, status, words", [
+    (None, None, "", True, "timeout", "no result within"),
+    (1, None, "sitl: flying x\nsitl: error: VSLAM init refused by the companion (result 2)\n",
+     False, "failed", "VSLAM init refused"),
+    (0, {**REPORT_OK, "crashed": True, "crash_reason": "ground contact at t=45.47 s"}, "",
+     False, "crashed", "ground contact at t=45.47 s"),
+    (0, {**REPORT_OK, "scale": {**REPORT_OK["scale"], "initialised_at_s": math.nan}}, "",
+     False, "failed", "VSLAM never initialised"),
+    (0, {**REPORT_OK, "stop_reason": "stopped by scenario: the vehicle had landed and disarmed "
+         "before the land command (failsafe)"}, "", False, "failed", "failsafe"),
+    (0, {**REPORT_OK, "vslam": {"lost_s": 20.0}}, "", False, "failed", "tracking lost 20.0 s"),
+    (0, REPORT_OK, "", False, "ok", ""),
+])
+def test_classify_names_why_a_flight_does_not_count(rc, report, stderr, timed_out, status,
+                                                    words):
+    got, reason, _ = ex.classify(rc, report, stderr, timed_out)
+    assert got == status
+    assert words in reason
+
+
+def test_stats_ignore_missing_values():
+    s = ex.stats([0.1, 0.3, math.nan, None])
+    assert (s["n"], s["mean"], s["min"], s["max"]) == (2, pytest.approx(0.2), 0.1, 0.3)
+    assert s["std"] == pytest.approx(math.sqrt(0.02))
+    assert ex.stats([0.5])["std"] == 0.0
+    assert ex.stats([])["n"] == 0 and math.isnan(ex.stats([])["mean"])
+
+
+def _row(vals, runs=None):
+    return {"xy": ex.stats(vals), "runs": runs if runs is not None else len(vals),
+            "ok": len(vals)}
+
+
+@pytest.mark.parametrize("full, other, worse", [
+    ([0.010, 0.011, 0.012], [0.030, 0.032, 0.031], True),
+    ([0.010, 0.011, 0.012], [0.0105, 0.0115, 0.0112], False),  # within the spread
+    ([0.010, 0.030, 0.050], [0.012, 0.040, 0.060], False),  # 20 % higher, but noisy
+    ([0.010], [0.0125], True),  # one seed each: the 10 % rule alone
+    ([0.010, 0.011], [0.010, 0.011], False),
+])
+def test_compare_calls_worse_only_beyond_the_spread(full, other, worse):
+    assert ex.compare(_row(full), _row(other), "xy")["worse"] is worse
+
+
+def test_compare_counts_lost_flights_as_worse():
+    c = ex.compare(_row([0.01, 0.01, 0.01]), _row([0.01], runs=3), "xy")
+    assert c["worse"] and "2 of 3 flights did not count" in c["why"]
+
+
+def fake_runner(spec, runs_dir):
+    """A flight without flying: numbers from the spec (fusion off 3x worse, ratio equal),
+    the outdoor full system crashed for seed 2."""
+    rep = json.loads(json.dumps(REPORT_OK))
+    k = {"table1": 1.0, "fusion_off": 3.0, "ratio_scale": 1.0}.get(spec.group, 1.0)
+    k *= 10.0 if spec.env == "outdoor" else 1.0
+    rep["hover_rms_m"] = {a: v * k * (1 + 0.01 * spec.seed)
+                          for a, v in REPORT_OK["hover_rms_m"].items()}
+    if spec.group == "fig10":
+        rep["disturbances"] = [{"t_s": 6.0, "type": "impulse", "axis": "z", "force_n": 15.0,
+                                "duration_s": 0.15, "peak_deviation_m": 0.12,
+                                "settle_time_s": 1.1, "overshoot_m": 0.01,
+                                "overshoot_ratio": 0.08}]
+    if spec.group == "table1" and spec.env == "outdoor" and spec.seed == 2:
+        rep.update(crashed=True, crash_reason="ground contact at t=45.47 s")
+    status, reason, notes = ex.classify(0, rep, "", False)
+    return ex.RunResult(spec, status, reason, 1.0, str(runs_dir / spec.run_id), rep, notes,
+                        {"scale": {"rms_error_pct": 1.0, "within_band_after_s": 0.4}})
+
+
+def test_results_written_from_fake_reports(tmp_path):
+    args = argparse.Namespace(out=str(tmp_path), seeds=3, quick=False, jobs=2,
+                              only=",".join(ex.GROUPS), timeout=10.0)
+    assert ex.run_experiments(args, runner=fake_runner) == 0
+    md = (tmp_path / "results.md").read_text()
+    res = json.loads((tmp_path / "results.json").read_text())  # strict JSON: no NaN
+    assert (tmp_path / "fig6_reference_model.png").stat().st_size > 10_000
+    # Table I beside the paper, the crashed flight named with its reason, not in the mean
+    assert "| indoor x/y | 0.069 |" in md and "| outdoor z | 0.11 |" in md
+    assert "outdoor, seed 2: crashed** — ground contact at t=45.47 s" in md
+    out = res["table1"]["outdoor"]
+    assert (out["runs"], out["ok"], out["xy"]["n"]) == (3, 2, 2)
+    assert out["xy"]["mean"] == pytest.approx(0.16 * (1.01 + 1.03) / 2)
+    # comparison: fusion off worse, ratio scale said to be not measurably worse, with numbers
+    cmp_ = res["comparison"]
+    assert cmp_["fusion_off"]["indoor"]["vs_full"]["xy"]["worse"] is True
+    assert cmp_["ratio_scale"]["indoor"]["vs_full"]["xy"]["worse"] is False
+    assert "ratio scale, indoor, xy: **not measurably worse**" in md
+    # every flight with its seed and the command that reproduces it
+    assert len(res["runs"]) == 24
+    for r in res["runs"]:
+        assert r["command"].startswith("sitl run --scenario ") and f"--seed {r['seed']}" in \
+            r["command"]
+        assert f"`{r['command']}`" in md or r["group"] == "fig7" and r["command"] in md
+    assert "(< 20 cm)" in md  # the z push against the paper's claim
+    assert res["meta"]["flights"] == 24 and res["meta"]["wall_s"] >= 0
+
+
+def test_a_runner_exception_is_a_failed_flight(tmp_path):
+    def broken(spec, runs_dir):
+        raise OSError("no such file")
+
+    specs = ex.plan(tmp_path, seeds=1, groups=("table1",))
+    rs = ex.run_all(specs, tmp_path / "runs", jobs=2, runner=broken)
+    assert [r.status for r in rs] == ["failed", "failed"]
+    assert "no such file" in rs[0].reason
+
+
+def test_unknown_experiment_is_a_usage_error(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "sim.launcher", "experiments", "--out",
+                        str(tmp_path), "--only", "table9"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "sitl: error: --only: unknown experiment table9; choose from "
+        "table1, fig6, fig7, fig10, fusion_off, ratio_scale"]
