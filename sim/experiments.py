@@ -69,6 +69,7 @@ RUN_TIMEOUT_S = 900.0
 QUICK_HOVER_S = 8.0
 QUICK_EVENT_AT_S = 3.0
 QUICK_RECOVERY_S = 7.0
+MAV_CMD_NAV_LAND = 21
 SCALE_BAND = 0.05  # Fig. 7's own convergence band (the report's converged_after_s uses 2 %)
 
 Runner = Callable[["RunSpec", Path], "RunResult"]
@@ -194,9 +195,10 @@ def plan(out: Path, seeds: int = 3, quick: bool = False,
     if "fig7" in groups:
         hs = QUICK_HOVER_S if quick else FIG7_HOVER_S
         for h in FIG7_HEIGHTS_M:
-            sc = _write_scenario(SCENARIOS["indoor"], sc_dir, f"fig7_h{h:.1f}",
+            cm = int(round(h * 100))
+            sc = _write_scenario(SCENARIOS["indoor"], sc_dir, f"fig7_h{cm}cm",
                                  takeoff_alt_m=h, hover_s=hs)
-            runs.append(RunSpec(f"fig7-h{h:.1f}-s1", "fig7", f"{h:.1f} m", sc, 1))
+            runs.append(RunSpec(f"fig7-h{cm}cm-s1", "fig7", f"{h:.1f} m", sc, 1))
     if "fig10" in groups:
         for name in ("push_y", "pull_hold", "push_z"):
             sc = (_quick_disturbance(SCENARIOS[name], sc_dir, f"quick_{name}") if quick
@@ -207,8 +209,12 @@ def plan(out: Path, seeds: int = 3, quick: bool = False,
 
 # --------------------------------------------------------------------------- one flight
 def classify(returncode: int | None, report: dict[str, Any] | None, stderr: str,
-             timed_out: bool, timeout_s: float = RUN_TIMEOUT_S) -> tuple[str, str, tuple[str, ...]]:
-    """``(status, reason, notes)`` of a finished ``sitl run`` (see :class:`RunResult`)."""
+             timed_out: bool, timeout_s: float = RUN_TIMEOUT_S,
+             lost_in_hover_s: float | None = None) -> tuple[str, str, tuple[str, ...]]:
+    """``(status, reason, notes)`` of a finished ``sitl run`` (see :class:`RunResult`).
+    ``lost_in_hover_s``: how long tracking was lost inside the hover phase [s] (from the
+    companion's record); without it the report's ``vslam.lost_s`` (from the map to the end,
+    the landing included) is used."""
     if timed_out:
         return "timeout", f"no result within {timeout_s:.0f} s (stopped)", ()
     if returncode != 0 or report is None:
@@ -220,9 +226,11 @@ def classify(returncode: int | None, report: dict[str, Any] | None, stderr: str,
     vs = report.get("vslam") or {}
     hover = report.get("hover_phase_s") or [math.nan, math.nan]
     span = float(hover[1]) - float(hover[0])
-    lost = float(vs.get("lost_s", 0.0) or 0.0)
+    lost = (float(lost_in_hover_s) if lost_in_hover_s is not None
+            else float(vs.get("lost_s", 0.0) or 0.0))
     if lost > 0.0:
-        notes.append(f"tracking lost {lost:.1f} s")
+        notes.append(f"tracking lost {lost:.1f} s" + (" of the hover" if lost_in_hover_s
+                                                       is not None else ""))
     if report.get("crashed"):
         extra = (f"; vision: {vs.get('vision_sent', 0)} estimates, tracking lost {lost:.1f} s"
                  if vs else "")
@@ -231,7 +239,13 @@ def classify(returncode: int | None, report: dict[str, Any] | None, stderr: str,
     if not math.isfinite(float(scale.get("initialised_at_s", math.nan))):
         return "failed", "VSLAM never initialised (no map, no vision position)", tuple(notes)
     stop = str(report.get("stop_reason", ""))
-    if not stop.endswith("landed and disarmed"):
+    landed_cmd = any(c.get("command") == MAV_CMD_NAV_LAND and c.get("result") == 0
+                     for c in report.get("commands") or [])
+    if stop == "time limit reached" and landed_cmd:
+        # the hover was flown to its end and the land command accepted: the hover figures
+        # stand; the landing is not part of any measurement
+        notes.append("did not land and disarm within the time limit after the land command")
+    elif not stop.endswith("landed and disarmed"):
         return "failed", (f"did not end in a normal landing: {stop or 'no stop reason'}"
                           + "".join(f"; {n}" for n in notes)), tuple(notes)
     if span > 0 and lost > 0.5 * span:
@@ -274,8 +288,9 @@ def fly(spec: RunSpec, runs_dir: Path, timeout_s: float = RUN_TIMEOUT_S) -> RunR
         except json.JSONDecodeError:
             report = None
     stderr = (out / "sitl.stderr").read_text(errors="replace")
-    status, reason, notes = classify(rc, report, stderr, timed_out, timeout_s)
     extra = run_extras(out, report) if report is not None else {}
+    status, reason, notes = classify(rc, report, stderr, timed_out, timeout_s,
+                                     extra.get("lost_in_hover_s"))
     return RunResult(spec, status, reason, wall, str(out), report, notes, extra)
 
 
@@ -327,13 +342,19 @@ def scale_track(rec: dict[str, np.ndarray], lam_true: float, hover_end_s: float,
 
 def run_extras(out: Path, report: dict[str, Any]) -> dict[str, Any]:
     """Figures the report does not carry, from the run's records: the scale's RMS error
-    and 5 % convergence time (:func:`scale_track`)."""
+    and 5 % convergence time (:func:`scale_track`), and how long tracking was lost inside
+    the hover phase [s]."""
     rec = read_record(out / "companion.npz")
     lam = float((report.get("scale") or {}).get("true", math.nan))
     end = float((report.get("hover_phase_s") or [math.nan, math.nan])[1])
     if rec is None:
         return {}
-    return {"scale": scale_track(rec, lam, end)}
+    t = rec["time_usec"] * 1e-6
+    h0 = float((report.get("hover_phase_s") or [math.nan, math.nan])[0])
+    hov = (t >= h0) & (t < end)
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    return {"scale": scale_track(rec, lam, end),
+            "lost_in_hover_s": float(np.sum(hov & (rec["vs_qual"] == 2)) * period)}
 
 
 def run_all(specs: Sequence[RunSpec], runs_dir: Path, jobs: int = 2,
@@ -613,8 +634,10 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
                 c = vs.get(ax)
                 if not c:
                     return "-"
-                return (f"{_f(c['ratio'], 2)}x, " + ("**worse**" if c["worse"]
-                                                    else "not measurably worse"))
+                verdict = "**worse**" if c["worse"] else "not measurably worse"
+                if not math.isfinite(c["ratio"]):
+                    return f"{verdict} ({c['why']})"
+                return f"{_f(c['ratio'], 2)}x, {verdict}"
 
             L.append(f"| {gname} | {env} | {_ms(row['xy'], 4)} | {_ms(row['z'], 4)} | "
                      f"{_ms(row['scale_error_pct'], 2)} | {_ms(row['scale_rms_error_pct'], 2)} | "

@@ -22,6 +22,8 @@ import pytest
 from sim import experiments as ex
 from sim.launcher import build_parser
 
+PAPER_XY_INDOOR = ex.PAPER_TABLE1["indoor"]["xy"]
+
 
 def test_fig6_step_uses_the_limit_and_arrives_without_overshoot():
     f = ex.reference_step()
@@ -99,6 +101,10 @@ REPORT_OK = {"crashed": False, "crash_reason": "", "stop_reason": "stopped by sc
     (0, {**REPORT_OK, "stop_reason": "stopped by scenario: the vehicle had landed and disarmed "
          "before the land command (failsafe)"}, "", False, "failed", "failsafe"),
     (0, {**REPORT_OK, "vslam": {"lost_s": 20.0}}, "", False, "failed", "tracking lost 20.0 s"),
+    (0, {**REPORT_OK, "stop_reason": "time limit reached"}, "", False, "failed",
+     "time limit reached"),  # no land command: the hover did not end as planned
+    (0, {**REPORT_OK, "stop_reason": "time limit reached",
+         "commands": [{"t_s": 46.5, "command": 21, "result": 0}]}, "", False, "ok", ""),
     (0, REPORT_OK, "", False, "ok", ""),
 ])
 def test_classify_names_why_a_flight_does_not_count(rc, report, stderr, timed_out, status,
@@ -203,3 +209,26 @@ def test_unknown_experiment_is_a_usage_error(tmp_path):
     assert r.stderr.strip().splitlines() == [
         "sitl: error: --only: unknown experiment table9; choose from "
         "table1, fig6, fig7, fig10, fusion_off, ratio_scale"]
+
+
+def test_quick_flights_fill_table1(tmp_path):
+    """The flight part, smoke-sized: `sitl experiments --quick --only table1,fig6` (two
+    short camera hovers side by side, about 1.5 min on two cores)."""
+    r = subprocess.run([sys.executable, "-m", "sim.launcher", "experiments", "--out",
+                        str(tmp_path), "--quick", "--only", "table1,fig6"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((tmp_path / "results.json").read_text())
+    md = (tmp_path / "results.md").read_text()
+    indoor = res["table1"]["indoor"]
+    assert indoor["ok"] == 1, indoor["not_counted"]
+    assert 0.0 < indoor["xy"]["mean"] < PAPER_XY_INDOOR and 0.0 < indoor["z"]["mean"] < 0.02
+    out = res["table1"]["outdoor"]
+    # counted, or listed with its reason: never dropped
+    assert out["ok"] == 1 or (out["not_counted"] and out["not_counted"][0]["reason"])
+    assert {r_["id"] for r_ in res["runs"]} == {"table1-indoor-s1", "table1-outdoor-s1"}
+    for run in res["runs"]:
+        assert (tmp_path / "runs" / run["id"] / "report.json").exists()
+        assert run["command"] in md
+    assert res["meta"]["quick"] and res["meta"]["wall_s"] < 300
+    assert (tmp_path / "fig6_reference_model.png").exists()
