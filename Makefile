@@ -23,7 +23,8 @@ test: $(BIN)/sitl
 	$(BIN)/pytest
 
 bench: $(BIN)/sitl
-	$(BIN)/python -m bench
+	$(BIN)/pip install -q -e '.[dev,bench]'
+	$(BIN)/python -m bench --flights
 
 clean:
 	rm -rf out .pytest_cache .mypy_cache .ruff_cache
