@@ -16,6 +16,21 @@ is a plane homography, so each frame costs one ``cv2.perspectiveTransform`` and 
 contiguous slice), plus one gather back into image order. Rays that do not reach the ground
 (above the horizon, only when the camera tilts more than ~15 degrees) show the sky value.
 
+3D objects
+----------
+Objects of the world (:class:`sim.world.WorldObject`, boxes and vertical cylinders standing
+on the ground) are drawn over the ground by exact per-pixel ray casting, vectorised in
+numpy: for each object, a conservative pixel rectangle is found first (rays of a coarse
+8-pixel grid tested against the cone of the object's bounding sphere, widened by the grid's
+angular spacing), then every ray of that rectangle is intersected with the solid (slabs for
+a box, the quadric and the top cap for a cylinder) and the hit is kept where it is nearer
+than the ground along the ray and than any other object (a depth test). The surface is
+textured from the object's own mip pyramid (level from range, pixel angle and incidence),
+bilinear, and shaded by a fixed sun (Lambert with ambient 0.4, normalised so a top face
+matches the unshaded ground). Without objects nothing of this runs. :meth:`surface_point`
+gives the first surface (ground or object) along pixels' rays; :meth:`ground_point` still
+gives the ground plane's point, ignoring objects.
+
 Level of detail: the ground footprint of every pixel for a level camera at unit height is
 precomputed; at height ``h`` the texture level is ``floor(log2(h * footprint / texel_m))``,
 so the image does not alias at 3 m and stays sharp at 1 m (tilt changes footprints by
@@ -40,12 +55,12 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
-from sim.world import World
+from sim.world import World, WorldObject
 from vision.camera import R_BODY_CAM, CameraModel
 
 FRAME_MAGIC = b"MFCF"
@@ -53,6 +68,10 @@ FRAME_VERSION = 1
 PIXEL_FORMAT_MONO8 = 0
 _HEADER = struct.Struct("<4sHHQII")
 _COLS = 1024
+_COARSE_PX = 8  # grid step of the rays that bound an object's pixels
+_AMBIENT = 0.4  # share of the light that does not depend on the face's normal
+GROUND = -1  # surface_point's index for the ground plane
+SKY = -2  # ... and for rays that meet nothing
 
 
 @dataclass(frozen=True)
@@ -119,6 +138,117 @@ def _rotvec_to_rot(rv: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(rv, dtype=np.float64).reshape(3, 1))[0]
 
 
+def _yaw_rot(obj: WorldObject) -> np.ndarray:
+    """Rotation NED -> object frame (x along the yawed length, z down)."""
+    c, s = math.cos(obj.yaw_rad), math.sin(obj.yaw_rad)
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def intersect_object(obj: WorldObject, origin_local: np.ndarray,
+                     dirs_local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First intersection of rays with a solid, in the object's frame (see
+    :meth:`sim.world.WorldObject.to_local`).
+
+    ``origin_local`` (3,) metres; ``dirs_local`` (N, 3) unit directions. Returns ``t`` (N,)
+    range [m] to the entry point (``inf`` where the ray misses or starts inside) and
+    ``face`` (N,) int8: box 0 = an x side, 1 = a y side, 2 = the top; cylinder 0 = the side,
+    2 = the top; -1 = miss.
+    """
+    d = np.asarray(dirs_local).reshape(-1, 3)
+    return _intersect_xyz(obj, origin_local, d[:, 0], d[:, 1], d[:, 2])
+
+
+def _intersect_xyz(obj: WorldObject, origin_local: np.ndarray, dx: np.ndarray,
+                   dy: np.ndarray, dz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`intersect_object` on the three direction components as 1-D arrays."""
+    ox, oy, oz = (float(v) for v in np.asarray(origin_local, dtype=np.float64).reshape(3))
+    h = obj.height_m
+    if obj.shape == "box":
+        hl, hw = 0.5 * obj.length_m, 0.5 * obj.width_m
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slabs = []
+            for dc, oc, lo, hi in ((dx, ox, -hl, hl), (dy, oy, -hw, hw), (dz, oz, -h, 0.0)):
+                inv = np.reciprocal(dc)
+                ta = (lo - oc) * inv
+                tb = (hi - oc) * inv
+                slabs.append((np.minimum(ta, tb), np.maximum(ta, tb)))
+        (nx, fx), (ny, fy), (nz, fz) = slabs
+        t_near = np.maximum(np.maximum(nx, ny), nz)
+        t_far = np.minimum(np.minimum(fx, fy), fz)
+        hit = (t_near <= t_far) & (t_near > 0.0)
+        face = np.where(nz >= np.maximum(nx, ny), 2, np.where(ny > nx, 1, 0))
+        face = np.where(hit, face, -1).astype(np.int8)
+        return np.where(hit, t_near, np.inf), face
+    r2 = obj.radius_m**2
+    a = dx * dx + dy * dy
+    b = 2.0 * (ox * dx + oy * dy)
+    c = ox * ox + oy * oy - r2
+    disc = b * b - 4.0 * a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_side = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * a)
+        z_side = oz + t_side * dz
+        side = (disc >= 0.0) & (a > 1e-12) & (t_side > 0.0) & (z_side >= -h) & (z_side <= 0.0)
+        t_top = (-h - oz) / dz
+        xt = ox + t_top * dx
+        yt = oy + t_top * dy
+        top = (t_top > 0.0) & (xt * xt + yt * yt <= r2) & (oz < -h)
+    t = np.where(side, t_side, np.inf)
+    use_top = top & (t_top < t)
+    t = np.where(use_top, t_top, t)
+    face = np.where(use_top, 2, np.where(side, 0, -1)).astype(np.int8)
+    return t, face
+
+
+def _contains_local(obj: WorldObject, p_local: np.ndarray) -> bool:
+    """Is a point given in the object's frame inside (or on) the solid?"""
+    x, y, z = (float(v) for v in p_local)
+    if not -obj.height_m <= z <= 0.0:
+        return False
+    if obj.shape == "box":
+        return abs(x) <= 0.5 * obj.length_m and abs(y) <= 0.5 * obj.width_m
+    return x * x + y * y <= obj.radius_m**2
+
+
+def object_surface(obj: WorldObject, points_local: np.ndarray, face: np.ndarray,
+                   period_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Texture coordinates and normals of surface points (object frame).
+
+    ``points_local`` (K, 3) on the surface, ``face`` (K,) from :func:`intersect_object`.
+    Returns ``col_m`` (K,), ``row_m`` (K,) (metres on the texture: distance along the side's
+    perimeter and height above the ground; the top at an offset of half the texture period)
+    and unit normals (K, 3) in the object frame.
+    """
+    q = np.asarray(points_local)
+    x, y, z = q[:, 0], q[:, 1], q[:, 2]
+    top = face == 2
+    normal = np.zeros_like(q)
+    normal[top, 2] = -1.0
+    off = 0.5 * period_m
+    if obj.shape == "box":
+        ln, wd = obj.length_m, obj.width_m
+        on_x = face == 0
+        on_y = face == 1
+        sx = np.where(x > 0, 1.0, -1.0)
+        sy = np.where(y > 0, 1.0, -1.0)
+        # perimeter: +x side, +y side, -x side, -y side, each walked anticlockwise seen
+        # from above (x north, y east, so "anticlockwise" is x -> -y ... any fixed order)
+        col_x = np.where(sx > 0, y + 0.5 * wd, wd + ln + (0.5 * wd - y))
+        col_y = np.where(sy > 0, wd + (0.5 * ln - x), 2 * wd + ln + (x + 0.5 * ln))
+        col = np.where(on_x, col_x, np.where(on_y, col_y, x + 0.5 * ln + off))
+        row = np.where(top, y + 0.5 * wd + off, -z)
+        normal[on_x, 0] = sx[on_x]
+        normal[on_y, 1] = sy[on_y]
+    else:
+        rad = obj.radius_m
+        side = ~top
+        ang = np.arctan2(y, x)
+        col = np.where(top, x + rad + off, rad * (ang + math.pi))
+        row = np.where(top, y + rad + off, -z)
+        normal[side, 0] = x[side] / rad
+        normal[side, 1] = y[side] / rad
+    return col, row, normal
+
+
 class CameraRenderer:
     """Renders what the downward camera sees of a :class:`sim.world.World`.
 
@@ -170,10 +300,154 @@ class CameraRenderer:
         self._n_levels = len(world.levels)
         # each level padded by half its size on every side (periodic), see _render_clean
         self._padded = [np.pad(lv, lv.shape[0] // 2, mode="wrap") for lv in world.levels]
+        self._init_objects(rays.reshape(h, w, 3), valid.reshape(h, w))
         self._noise_bank = np.clip(
             np.rint(self._rng.normal(0.0, self.noise_std, size=4 * h * w + w)), -127, 127
         ).astype(np.int16)
         self.shape = (h, w)
+
+    def _init_objects(self, rays: np.ndarray, valid: np.ndarray) -> None:
+        """Tables for ray casting the world's objects (nothing when there are none)."""
+        cfg = self.world.config
+        self._objects = cfg.objects
+        if not self._objects:
+            return
+        if len(self.world.object_levels) != len(self._objects):
+            raise ValueError("CameraRenderer: the world has no texture for every object")
+        h, w = rays.shape[:2]
+        self._rays_chw = np.ascontiguousarray(rays.transpose(2, 0, 1), np.float32)
+        self._rays_ok = valid
+        self._all_rays_ok = bool(valid.all())
+        # angular size of every pixel [rad] (largest step to a neighbour)
+        du = np.linalg.norm(np.gradient(rays, axis=1), axis=2)
+        dv = np.linalg.norm(np.gradient(rays, axis=0), axis=2)
+        self._ang_px = np.maximum(du, dv).astype(np.float32)
+        rows = np.unique(np.r_[np.arange(0, h, _COARSE_PX), h - 1])
+        cols = np.unique(np.r_[np.arange(0, w, _COARSE_PX), w - 1])
+        self._coarse_rows, self._coarse_cols = rows, cols
+        self._coarse_rays = rays[np.ix_(rows, cols)].reshape(-1, 3)
+        # any pixel is within _COARSE_PX (each axis) of a coarse sample
+        self._coarse_margin_rad = float(2.0 * _COARSE_PX * self._ang_px[valid].max())
+        self._obj_rot = [_yaw_rot(o) for o in self._objects]
+        self._obj_sun = [r @ cfg.sun_direction_ned for r in self._obj_rot]
+        self._obj_shade_norm = 1.0 / (_AMBIENT + (1.0 - _AMBIENT)
+                                      * math.sin(math.radians(cfg.sun_elevation_deg)))
+        self._obj_period_m = cfg.object_texture_texels * cfg.object_texel_m
+
+    def _object_block(self, i: int, pos: np.ndarray,
+                      r_ned_cam: np.ndarray) -> tuple[int, int, int, int] | None:
+        """Pixel rectangle (row0, row1, col0, col1) that holds object ``i``'s image, or None
+        when it is out of view.
+
+        The rays of a coarse grid (every ``_COARSE_PX`` pixels) are cast at the object grown
+        by ``margin = range * eps`` on every side, where ``eps`` bounds the angle between
+        any pixel's ray and its nearest coarse ray: a pixel whose ray meets the object has a
+        coarse neighbour whose ray meets the grown one, so the rectangle of those coarse
+        hits, widened by one grid step, holds every pixel of the object.
+        """
+        obj = self._objects[i]
+        h, w = self.shape
+        rad = obj.bounding_radius_m
+        dist = float(np.linalg.norm(obj.centre_ned_m - pos))
+        margin = (dist + rad) * self._coarse_margin_rad
+        grown = replace(obj, height_m=obj.height_m + 2 * margin,
+                        length_m=obj.length_m + 2 * margin if obj.shape == "box" else 0.0,
+                        width_m=obj.width_m + 2 * margin if obj.shape == "box" else 0.0,
+                        radius_m=obj.radius_m + margin if obj.shape == "cylinder" else 0.0)
+        o = obj.to_local(pos[None])[0] - np.array([0.0, 0.0, margin])
+        if _contains_local(grown, o):
+            return 0, h, 0, w
+        d = self._coarse_rays @ (self._obj_rot[i] @ r_ned_cam).T
+        t, _ = intersect_object(grown, o, d)
+        hit = np.isfinite(t).reshape(len(self._coarse_rows), len(self._coarse_cols))
+        ri = np.flatnonzero(hit.any(axis=1))
+        if len(ri) == 0:
+            return None
+        ci = np.flatnonzero(hit.any(axis=0))
+        r0 = max(0, int(self._coarse_rows[ri[0]]) - _COARSE_PX)
+        r1 = min(h, int(self._coarse_rows[ri[-1]]) + _COARSE_PX + 1)
+        c0 = max(0, int(self._coarse_cols[ci[0]]) - _COARSE_PX)
+        c1 = min(w, int(self._coarse_cols[ci[-1]]) + _COARSE_PX + 1)
+        return r0, r1, c0, c1
+
+    def _sample_object(self, i: int, col_m: np.ndarray, row_m: np.ndarray,
+                       footprint_m: np.ndarray) -> np.ndarray:
+        """Bilinear texture values (K,) float32 of object ``i`` at texture metres, from the
+        mip level that matches each sample's footprint [m]."""
+        levels = self.world.object_levels[i]
+        texel = self.world.config.object_texel_m
+        lv = np.clip(np.floor(np.log2(np.maximum(footprint_m, 1e-9) / texel)), 0,
+                     len(levels) - 1).astype(np.int64)
+        out = np.empty(len(col_m), np.float32)
+        for level in range(int(lv.min()), int(lv.max()) + 1):
+            sel = np.flatnonzero(lv == level)
+            if len(sel) == 0:
+                continue
+            tex = levels[level]
+            n = tex.shape[0]
+            scale = 1.0 / (texel * 2.0**level)
+            k = len(sel)
+            rows = -(-k // _COLS)
+            mx = np.zeros(rows * _COLS, np.float32)
+            my = np.zeros(rows * _COLS, np.float32)
+            mx[:k] = np.mod(col_m[sel] * scale, n)
+            my[:k] = np.mod(row_m[sel] * scale, n)
+            got = cv2.remap(tex, mx.reshape(rows, _COLS), my.reshape(rows, _COLS), cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_WRAP)
+            out[sel] = got.reshape(-1)[:k]
+        return out
+
+    def _draw_objects(self, img: np.ndarray, pos: np.ndarray, r_ned_cam: np.ndarray) -> None:
+        """Ray-cast the objects into ``img`` (H, W) uint8, in place (see the module
+        docstring)."""
+        h, w = self.shape
+        zbuf: np.ndarray | None = None
+        pz = float(pos[2])
+        for i, obj in enumerate(self._objects):
+            blk = self._object_block(i, pos, r_ned_cam)
+            if blk is None:
+                continue
+            r0, r1, c0, c1 = blk
+            bw = c1 - c0
+            rays = self._rays_chw[:, r0:r1, c0:c1].reshape(3, -1)
+            m = (self._obj_rot[i] @ r_ned_cam).astype(np.float32)  # camera -> object
+            d = m @ rays  # (3, N)
+            o = obj.to_local(pos[None])[0]
+            t, face = _intersect_xyz(obj, o, d[0], d[1], d[2])
+            k = np.flatnonzero(face >= 0)
+            if not self._all_rays_ok:
+                k = k[self._rays_ok[r0:r1, c0:c1].reshape(-1)[k]]
+            tk, dk = t[k], d[:, k].T
+            rr, cc = k // bw + r0, k % bw + c0
+            # depth test against the ground (the object frame's z is NED's) and the
+            # objects drawn so far
+            with np.errstate(divide="ignore"):
+                t_ground = np.where(dk[:, 2] > 1e-6, -pz / dk[:, 2], np.inf)
+            near = tk < t_ground
+            if zbuf is not None:
+                near &= tk < zbuf[rr, cc]
+            if not near.all():
+                k, tk, dk, rr, cc = k[near], tk[near], dk[near], rr[near], cc[near]
+            if len(k) == 0:
+                continue
+            if zbuf is None and len(self._objects) > 1:
+                zbuf = np.full((h, w), np.inf, np.float32)
+            if zbuf is not None:
+                zbuf[rr, cc] = tk
+            q = o[None, :] + tk[:, None] * dk
+            col_m, row_m, normal = object_surface(obj, q, face[k], self._obj_period_m)
+            cos_inc = np.maximum(np.abs(np.einsum("ij,ij->i", normal, dk)), 0.15)
+            foot = tk * self._ang_px[rr, cc] / cos_inc
+            val = self._sample_object(i, col_m, row_m, foot)
+            lit = np.maximum(normal @ self._obj_sun[i], 0.0)
+            shade = (_AMBIENT + (1.0 - _AMBIENT) * lit) * self._obj_shade_norm
+            img[rr, cc] = np.clip(val * shade + 0.5, 0, 255).astype(np.uint8)
+
+    def _check_outside_objects(self, pos: np.ndarray) -> None:
+        for i, obj in enumerate(self._objects):
+            if bool(obj.contains(pos[None])[0]):
+                raise ValueError(f"CameraRenderer.render: camera inside object {i} ({obj.shape} "
+                                 f"at {obj.north_m:.2f}, {obj.east_m:.2f})")
 
     # ------------------------------------------------------------------ geometry
     def cam_to_ned(self, q_wxyz: np.ndarray) -> np.ndarray:
@@ -189,6 +463,29 @@ class CameraRenderer:
         with np.errstate(invalid="ignore", divide="ignore"):
             t = np.where(d[:, 2] > 1e-9, -p[2] / d[:, 2], np.nan)
         return p + t[:, None] * d
+
+    def surface_point(self, pos_ned_m: np.ndarray, q_wxyz: np.ndarray,
+                      pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First surface seen at pixels (N, 2): NED points (N, 3) (NaN where nothing is hit)
+        and what was hit (N,): the object's index in ``world.config.objects``,
+        :data:`GROUND` or :data:`SKY`. Without objects the points are :meth:`ground_point`'s.
+        """
+        p = np.asarray(pos_ned_m, dtype=np.float64)
+        pts = self.ground_point(p, q_wxyz, pixels)
+        which = np.where(np.isfinite(pts).all(axis=1), GROUND, SKY).astype(np.int64)
+        if not self._objects:
+            return pts, which
+        d = self.calib.unproject(pixels) @ self.cam_to_ned(q_wxyz).T
+        best = np.where(which == GROUND, np.linalg.norm(pts - p, axis=1), np.inf)
+        for i, obj in enumerate(self._objects):
+            rot = self._obj_rot[i]
+            t, _ = intersect_object(obj, obj.to_local(p[None])[0], d @ rot.T)
+            nearer = t < best
+            best = np.where(nearer, t, best)
+            which[nearer] = i
+        hit = np.isfinite(best)
+        pts = np.where(hit[:, None], p + np.where(hit, best, 0.0)[:, None] * d, np.nan)
+        return pts, which
 
     def _render_clean(self, pos_ned_m: np.ndarray, r_ned_cam: np.ndarray) -> np.ndarray:
         px, py, pz = (float(c) for c in pos_ned_m)
@@ -244,7 +541,10 @@ class CameraRenderer:
             out[s:e] = got.reshape(-1)[: e - s]
         if miss is not None:
             cv2.copyTo(self._sky, miss, out)
-        return out[self._inverse].reshape(self.shape)
+        img = out[self._inverse].reshape(self.shape)
+        if self._objects:
+            self._draw_objects(img, np.array([px, py, pz]), r_ned_cam)
+        return img
 
     def _add_noise(self, img: np.ndarray) -> np.ndarray:
         if self.noise_std <= 0.0:
@@ -271,6 +571,8 @@ class CameraRenderer:
         (centred on the given pose) are averaged: motion blur.
         """
         pos = np.asarray(pos_ned_m, dtype=np.float64)
+        if self._objects:
+            self._check_outside_objects(pos)
         r_nb = quat_to_rot(q_wxyz)
         if exposure_s > 0.0 and (vel_ned_mps is not None or omega_body_rps is not None):
             vel = np.zeros(3) if vel_ned_mps is None else np.asarray(vel_ned_mps, float)

@@ -16,6 +16,16 @@ Kinds of ground (the paper's cases, section IV-B):
   (self-similar square tiles with joints, each tile almost uniform) and ``uniform`` (one
   grey level, only the camera's noise remains).
 
+Optional 3D objects (:class:`WorldObject`, default none): boxes and vertical cylinders
+standing on the ground, for non-planar scenes. Each has its own seeded texture (mottled
+paint with flecks and stains, :attr:`World.object_levels`, a mip pyramid like the ground's)
+wrapped around its sides and laid on its top, in metres on the surface: column = distance
+along the side's perimeter (or the top's local x), row = height above the ground (or the
+top's local y), ``object_texel_m`` per texel, periodic. The renderer shades the faces with
+a fixed sun (``sun_azimuth_deg`` from north towards east, ``sun_elevation_deg``); objects
+cast no shadows. The objects' textures come from their own random streams, so adding
+objects never changes the ground texture.
+
 Everything is drawn from one ``numpy.random.Generator`` seeded by ``WorldConfig.seed``, so
 the same config gives the same texture bit for bit. Generation is a one-off cost (about a
 second for the default 4096 x 4096 texels); rendering never regenerates.
@@ -31,6 +41,7 @@ import numpy as np
 
 WORLD_KINDS = ("outdoor", "indoor")
 POOR_KINDS = ("paving", "uniform")
+OBJECT_SHAPES = ("box", "cylinder")
 
 
 @dataclass(frozen=True)
@@ -60,14 +71,125 @@ class PoorRegion:
 
 
 @dataclass(frozen=True)
+class WorldObject:
+    """A solid standing on the ground ``z = 0`` (NED metres), its top at ``z = -height_m``.
+
+    ``shape`` ``"box"``: footprint ``length_m`` along its own x axis by ``width_m`` along its
+    y axis, turned by ``yaw_rad`` (x axis from north towards east), centred on ``(north_m,
+    east_m)``. ``shape`` ``"cylinder"``: vertical axis through ``(north_m, east_m)``,
+    ``radius_m``.
+    """
+
+    shape: str
+    north_m: float
+    east_m: float
+    height_m: float
+    length_m: float = 0.0
+    width_m: float = 0.0
+    radius_m: float = 0.0
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.shape not in OBJECT_SHAPES:
+            raise ValueError(f"WorldObject.shape: {self.shape!r} is not one of {OBJECT_SHAPES}")
+        if not self.height_m > 0.0:
+            raise ValueError(f"WorldObject.height_m: {self.height_m} must be positive")
+        if self.shape == "box" and not (self.length_m > 0.0 and self.width_m > 0.0):
+            raise ValueError("WorldObject: a box needs length_m > 0 and width_m > 0")
+        if self.shape == "cylinder" and not self.radius_m > 0.0:
+            raise ValueError("WorldObject: a cylinder needs radius_m > 0")
+
+    @property
+    def bounding_radius_m(self) -> float:
+        """Radius of the sphere around :attr:`centre_ned_m` that holds the object."""
+        if self.shape == "box":
+            return math.sqrt((0.5 * self.length_m) ** 2 + (0.5 * self.width_m) ** 2
+                             + (0.5 * self.height_m) ** 2)
+        return math.hypot(self.radius_m, 0.5 * self.height_m)
+
+    @property
+    def centre_ned_m(self) -> np.ndarray:
+        """Middle of the object (3,), NED metres."""
+        return np.array([self.north_m, self.east_m, -0.5 * self.height_m])
+
+    def to_local(self, points_ned_m: np.ndarray) -> np.ndarray:
+        """NED points (N, 3) in the object's frame: origin on the ground at its centre, x
+        along its yawed length, y along its width, z down (same as NED)."""
+        p = np.asarray(points_ned_m, dtype=np.float64).reshape(-1, 3)
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        dn, de = p[:, 0] - self.north_m, p[:, 1] - self.east_m
+        return np.column_stack([c * dn + s * de, -s * dn + c * de, p[:, 2]])
+
+    def contains(self, points_ned_m: np.ndarray) -> np.ndarray:
+        """Boolean (N,) mask of NED points inside the solid (its surface included)."""
+        q = self.to_local(points_ned_m)
+        inside_z = (q[:, 2] <= 0.0) & (q[:, 2] >= -self.height_m)
+        if self.shape == "box":
+            return (inside_z & (np.abs(q[:, 0]) <= 0.5 * self.length_m)
+                    & (np.abs(q[:, 1]) <= 0.5 * self.width_m))
+        return inside_z & (q[:, 0] ** 2 + q[:, 1] ** 2 <= self.radius_m**2)
+
+
+def scatter_objects(seed: int, count: int, north_range_m: tuple[float, float],
+                    east_range_m: tuple[float, float], max_height_m: float = 1.0,
+                    gap_m: float = 0.3) -> tuple[WorldObject, ...]:
+    """``count`` seeded boxes and cylinders inside a rectangle (NED metres), not touching.
+
+    Boxes: sides 0.3-1.0 m, any yaw; cylinders: radius 0.1-0.35 m; heights 0.25 m to
+    ``max_height_m``. Footprints (their bounding circles) stay ``gap_m`` apart. Raises
+    ``ValueError`` when they do not fit.
+    """
+    rng = np.random.default_rng(seed)
+    out: list[WorldObject] = []
+    circles: list[tuple[float, float, float]] = []
+    tries = 0
+    while len(out) < count:
+        tries += 1
+        if tries > 200 * max(count, 1):
+            raise ValueError(f"scatter_objects: {count} objects do not fit in the rectangle")
+        height = float(rng.uniform(0.25, max(0.25, max_height_m)))
+        if rng.random() < 0.5:
+            length, width = (float(v) for v in rng.uniform(0.3, 1.0, 2))
+            obj_r = 0.5 * math.hypot(length, width)
+            kw = {"length_m": length, "width_m": width,
+                  "yaw_rad": float(rng.uniform(-math.pi, math.pi))}
+            shape = "box"
+        else:
+            radius = float(rng.uniform(0.1, 0.35))
+            obj_r = radius
+            kw = {"radius_m": radius}
+            shape = "cylinder"
+        if (north_range_m[1] - north_range_m[0] < 2 * obj_r
+                or east_range_m[1] - east_range_m[0] < 2 * obj_r):
+            continue
+        n = float(rng.uniform(north_range_m[0] + obj_r, north_range_m[1] - obj_r))
+        e = float(rng.uniform(east_range_m[0] + obj_r, east_range_m[1] - obj_r))
+        if any(math.hypot(n - cn, e - ce) < obj_r + cr + gap_m for cn, ce, cr in circles):
+            continue
+        circles.append((n, e, obj_r))
+        out.append(WorldObject(shape, n, e, height, **kw))  # type: ignore[arg-type]
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class WorldConfig:
-    """What to generate. ``size_texels`` must be a power of two (>= 256)."""
+    """What to generate. ``size_texels`` must be a power of two (>= 256).
+
+    ``objects``: 3D objects on the ground (default none). ``object_texel_m``,
+    ``object_texture_texels`` (power of two): their textures' texel size and side.
+    ``sun_azimuth_deg`` / ``sun_elevation_deg``: direction of the light shading them.
+    """
 
     kind: str = "outdoor"
     seed: int = 0
     texel_m: float = 0.006
     size_texels: int = 4096
     poor_regions: tuple[PoorRegion, ...] = field(default_factory=tuple)
+    objects: tuple[WorldObject, ...] = field(default_factory=tuple)
+    object_texel_m: float = 0.004
+    object_texture_texels: int = 1024
+    sun_azimuth_deg: float = 135.0
+    sun_elevation_deg: float = 50.0
 
     def __post_init__(self) -> None:
         if self.kind not in WORLD_KINDS:
@@ -77,6 +199,22 @@ class WorldConfig:
             raise ValueError(f"WorldConfig.size_texels: {n} is not a power of two >= 256")
         if not self.texel_m > 0.0:
             raise ValueError(f"WorldConfig.texel_m: {self.texel_m} must be positive")
+        m = self.object_texture_texels
+        if m < 64 or m & (m - 1):
+            raise ValueError(
+                f"WorldConfig.object_texture_texels: {m} is not a power of two >= 64")
+        if not self.object_texel_m > 0.0:
+            raise ValueError(f"WorldConfig.object_texel_m: {self.object_texel_m} must be "
+                             "positive")
+        if not 0.0 < self.sun_elevation_deg <= 90.0:
+            raise ValueError("WorldConfig.sun_elevation_deg must be in (0, 90]")
+
+    @property
+    def sun_direction_ned(self) -> np.ndarray:
+        """Unit vector (3,) from the ground towards the sun, NED."""
+        az, el = math.radians(self.sun_azimuth_deg), math.radians(self.sun_elevation_deg)
+        return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az),
+                         -math.sin(el)])
 
     @property
     def period_m(self) -> float:
@@ -86,10 +224,15 @@ class WorldConfig:
 
 @dataclass(frozen=True)
 class World:
-    """A generated ground: the mip pyramid ``levels`` (uint8, level 0 full resolution)."""
+    """A generated ground: the mip pyramid ``levels`` (uint8, level 0 full resolution).
+
+    ``object_levels[i]``: the mip pyramid of ``config.objects[i]``'s texture (empty without
+    objects).
+    """
 
     config: WorldConfig
     levels: tuple[np.ndarray, ...]
+    object_levels: tuple[tuple[np.ndarray, ...], ...] = ()
 
     @property
     def texel_m(self) -> float:
@@ -251,14 +394,46 @@ def _periodic_pyr_down(img: np.ndarray) -> np.ndarray:
                                      pad // 2: pad // 2 + img.shape[1] // 2])
 
 
-def make_world(config: WorldConfig) -> World:
-    """Generate the ground texture and its mip pyramid (down to 32 x 32 texels)."""
-    rng = np.random.default_rng(config.seed)
-    img = _outdoor(rng, config) if config.kind == "outdoor" else _indoor(rng, config)
-    _apply_poor_regions(img, rng, config)
+def _object_texture(rng: np.random.Generator, n: int, texel_m: float) -> np.ndarray:
+    """Weathered paint: a base grey, mottling at 30/6/1.5 cm, dark stains and light and
+    dark flecks of 0.5-2 cm (corners at every scale the camera sees)."""
+    base = float(rng.uniform(95.0, 175.0))
+    mottle = _periodic_noise(rng, n, _cells(n, texel_m, 0.3))
+    mottle += 0.7 * _periodic_noise(rng, n, _cells(n, texel_m, 0.06))
+    mottle += 0.5 * _periodic_noise(rng, n, _cells(n, texel_m, 0.015))
+    img = base + 14.0 * mottle + 4.0 * rng.standard_normal((n, n), dtype=np.float32)
+    del mottle
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    area_m2 = (n * texel_m) ** 2
+    count = int(60 * area_m2)
+    centres = rng.uniform(0, n, size=(count, 2))
+    radius = np.maximum(1.0, np.exp(rng.uniform(math.log(0.005), math.log(0.02), count))
+                        / texel_m)
+    grey = np.where(rng.random(count) < 0.5, rng.uniform(20, 70, count),
+                    rng.uniform(200, 250, count))
+    for i, dx, dy in _wrapped_copies(centres, radius + 2, n):
+        c = (int(round((centres[i, 0] + dx) * 16)), int(round((centres[i, 1] + dy) * 16)))
+        cv2.circle(img, c, int(radius[i] * 16), float(grey[i]), -1, cv2.LINE_AA, 4)
+    return img
+
+
+def _mip(img: np.ndarray) -> tuple[np.ndarray, ...]:
     levels = [img]
     while levels[-1].shape[0] > 32:
         levels.append(_periodic_pyr_down(levels[-1]))
     for lv in levels:
         lv.setflags(write=False)
-    return World(config=config, levels=tuple(levels))
+    return tuple(levels)
+
+
+def make_world(config: WorldConfig) -> World:
+    """Generate the ground texture and its mip pyramid (down to 32 x 32 texels), and the
+    objects' textures (each from its own stream, seeded by the world seed and its index)."""
+    rng = np.random.default_rng(config.seed)
+    img = _outdoor(rng, config) if config.kind == "outdoor" else _indoor(rng, config)
+    _apply_poor_regions(img, rng, config)
+    obj_levels = tuple(
+        _mip(_object_texture(np.random.default_rng([config.seed, 0x0B1EC7, i]),
+                             config.object_texture_texels, config.object_texel_m))
+        for i in range(len(config.objects)))
+    return World(config=config, levels=_mip(img), object_levels=obj_levels)
