@@ -291,7 +291,23 @@ def fly(spec: RunSpec, runs_dir: Path, timeout_s: float = RUN_TIMEOUT_S) -> RunR
     extra = run_extras(out, report) if report is not None else {}
     status, reason, notes = classify(rc, report, stderr, timed_out, timeout_s,
                                      extra.get("lost_in_hover_s"))
+    if reason.startswith("VSLAM never initialised"):
+        reason += _vslam_init_detail(out / "companion.log")
     return RunResult(spec, status, reason, wall, str(out), report, notes, extra)
+
+
+def _vslam_init_detail(log: Path) -> str:
+    """The companion's last word on the VSLAM init (its log), as a reason's tail."""
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return ""
+    said = [ln.split(" INFO ", 1)[-1] for ln in lines
+            if "VSLAM init" in ln and ("fail" in ln or "not " in ln)]
+    if not said:
+        return ""
+    n = sum("fail" in ln for ln in said)
+    return f"; the companion: {said[-1]}" + (f" ({n} attempts)" if n > 1 else "")
 
 
 def read_record(path: Path) -> dict[str, np.ndarray] | None:

@@ -232,3 +232,13 @@ def test_quick_flights_fill_table1(tmp_path):
         assert run["command"] in md
     assert res["meta"]["quick"] and res["meta"]["wall_s"] < 300
     assert (tmp_path / "fig6_reference_model.png").exists()
+
+
+def test_a_failed_vslam_init_says_what_the_companion_said(tmp_path):
+    log = tmp_path / "companion.log"
+    log.write_text("2026 companion INFO VSLAM init accepted\n"
+                   "2026 companion INFO VSLAM init: two-view map failed (too few points)\n"
+                   "2026 companion INFO VSLAM init: two-view map failed (no geometry)\n")
+    assert ex._vslam_init_detail(log) == ("; the companion: VSLAM init: two-view map failed "
+                                          "(no geometry) (2 attempts)")
+    assert ex._vslam_init_detail(tmp_path / "missing.log") == ""
