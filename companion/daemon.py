@@ -267,7 +267,9 @@ class CompanionDaemon:
                 core.on_heartbeat(bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
                                   int(m.custom_mode))
         elif mid == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
-            self._state_cache["battery"] = (m.voltages[0] * 1e-3, int(m.battery_remaining))
+            # the pack: the sum of the cells present (or cell 0 alone when it holds the total)
+            cells_mv = [v for v in m.voltages if v != 0xFFFF]
+            self._state_cache["battery"] = (sum(cells_mv) * 1e-3, int(m.battery_remaining))
         elif mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             self._state_cache["landed"] = {1: "on_ground", 2: "in_air", 3: "taking_off",
                                            4: "landing"}.get(int(m.landed_state), "unknown")

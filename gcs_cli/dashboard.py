@@ -39,6 +39,7 @@ STALE_MAX_S = 2.0
 RATE_WINDOW_S = 5.0
 _PERIOD_SAMPLES = 16  # intervals whose median is a topic's expected period
 _META_FIELDS = ("schema", "key", "stamp_unix_s")
+_STAT_FIELDS = ("rate_hz", "age_s", "stale", "count", "expected_period_s")
 
 
 @dataclass
@@ -157,7 +158,10 @@ class DashboardModel:
         period = self._period_s(t)
         stale = age_s > self.stale_max_s or (
             period is not None and age_s > self.stale_periods * period)
-        out = {k: v for k, v in t.payload.items() if k not in _META_FIELDS}
+        # a payload field named like one of the key's statistics below (the vslam payload's
+        # own rate_hz: frames tracked per second) is kept as <topic>_<field>
+        out = {(f"{topic}_{k}" if k in _STAT_FIELDS else k): v
+               for k, v in t.payload.items() if k not in _META_FIELDS}
         if topic == "attitude":
             out.update(_attitude_deg(t.payload))
         out.update(rate_hz=round(self._rate_hz(t, now_s), 3), age_s=round(age_s, 3),
@@ -173,7 +177,8 @@ class DashboardModel:
         "battery", "vslam", "ekf"}], "malformed", "ignored", "last_error"}``; each topic is
         its payload's fields plus ``rate_hz`` [Hz], ``age_s`` [s], ``stale``, ``count``,
         ``expected_period_s`` (attitude adds ``roll_deg``, ``pitch_deg``, ``yaw_deg``), or
-        None when not seen.
+        None when not seen. A payload field of one of those names is renamed
+        ``<topic>_<name>``: the VSLAM frame rate is ``vslam["vslam_rate_hz"]``.
         """
         vehicles = []
         for sysid in sorted(self._vehicles):

@@ -57,6 +57,14 @@ def test_rates_are_measured_from_arrivals(topic, rate_hz):
     assert v[topic]["expected_period_s"] == pytest.approx(1.0 / rate_hz, abs=1e-4)
 
 
+def test_the_vslam_frame_rate_is_kept_beside_the_keys_arrival_rate():
+    # the vslam payload's own rate_hz (frames tracked per second, 20 here) arrives at 4 Hz
+    m = DashboardModel()
+    feed(m, "vslam", 4.0, 0.0, 4.0)
+    vs = m.snapshot(4.0)["vehicles"][0]["vslam"]
+    assert vs["rate_hz"] == pytest.approx(4.0) and vs["vslam_rate_hz"] == 20.0
+
+
 def test_the_rate_follows_a_change_within_the_window():
     m = DashboardModel(rate_window_s=5.0)
     feed(m, "pose", 10.0, 0.0, 10.0)
