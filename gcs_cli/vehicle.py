@@ -745,6 +745,10 @@ class Action:
                             f"ground (asked {alt:.2f} m; D {lp.z:.2f} m)", t0)
 
     def _wait_landed_and_disarmed(self, deadline: float, disarm_wait_s: float = 5.0) -> str:
+        """On the ground, then disarmed: until ``deadline`` when the vehicle disarms by
+        itself after landing (PX4's COM_DISARM_LAND > 0; its seconds are the vehicle's,
+        which a slow simulation stretches), not at all when it does not (<= 0), and
+        ``disarm_wait_s`` [s] when it does not say."""
         c = self.conn
         c.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE"
                and m.get_srcComponent() == AUTOPILOT_COMPID
@@ -754,8 +758,17 @@ class Action:
         if not _armed(c.heartbeat):
             return "landed and disarmed"
         try:
-            self._wait_heartbeat(lambda m: not _armed(m),
-                                 min(deadline, time.monotonic() + disarm_wait_s), "disarm")
+            auto_s = Param(c).get("COM_DISARM_LAND", max(0.5, min(
+                2.0, deadline - time.monotonic()))).value
+        except ParamError:
+            auto_s = math.nan
+        if not _armed(c.heartbeat):
+            return "landed and disarmed"
+        if auto_s <= 0:
+            return "landed (still armed)"
+        until = deadline if auto_s > 0 else min(deadline, time.monotonic() + disarm_wait_s)
+        try:
+            self._wait_heartbeat(lambda m: not _armed(m), until, "disarm")
         except ActionError:
             return "landed (still armed)"
         return "landed and disarmed"
