@@ -704,13 +704,18 @@ class ShimDaemon:
             except BlockingIOError:
                 spins += 1
                 os.sched_yield()  # let a process waiting for this core (the sim) run
-                if spins & 7 == 0:
+                # UDP is served only between whole simulator frames: with a HIL_SENSOR half
+                # received (a loaded machine can split it), a command or setpoint taken now
+                # would act one tick earlier than in another run, and runs would not repeat.
+                between = parser.at_frame_start
+                if spins & 7 == 0 and between:
                     self.poll_udp()
                 if spins > SPIN_BEFORE_BLOCK:
                     # The sim is paused or this machine is busy: block instead of spinning,
                     # so that the processes doing the work get the cores.
-                    select.select(waitset, [], [], 0.01)
-                    self.poll_udp()
+                    select.select(waitset if between else [hil], [], [], 0.01)
+                    if between:
+                        self.poll_udp()
                 continue
             spins = 0
             if not data:

@@ -265,10 +265,17 @@ class ScenarioDriver:
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         c, sn = math.cos(yaw), math.sin(yaw)
         fwd, right = (c * ax + sn * ay) / PILOT_ACC_MPS2, (-sn * ax + c * ay) / PILOT_ACC_MPS2
+        self._drain()
         self.udp.sendto(self.enc.pack(mavlink.MAVLink_manual_control_message(
             1, int(max(-1000, min(1000, 1000 * fwd))), int(max(-1000, min(1000, 1000 * right))),
             500, 0, 0)), self.target)
+        # a TIMESYNC round trip after the sticks: they are in the autopilot before the sim
+        # goes on (no MANUAL_CONTROL ack exists), so the run repeats exactly
         self.pilot_inputs += 1
+        seq = self.pilot_inputs
+        self.udp.sendto(self.enc.pack(mavlink.MAVLink_timesync_message(0, seq)), self.target)
+        self._wait(lambda m: m.get_type() == "TIMESYNC" and m.tc1 != 0 and m.ts1 == seq,
+                   "TIMESYNC after the pilot's sticks")
 
     def wake(self, t_s: float) -> dict[str, Any]:
         """The flight plan's step at sim time ``t_s``; returns the reply for the sim (more
