@@ -70,6 +70,7 @@ QUICK_HOVER_S = 8.0
 QUICK_EVENT_AT_S = 3.0
 QUICK_RECOVERY_S = 7.0
 MAV_CMD_NAV_LAND = 21
+COMPARISON_LAND_TIMEOUT_S = 15.0  # the scenarios' default is 30 s
 SCALE_BAND = 0.05  # Fig. 7's own convergence band (the report's converged_after_s uses 2 %)
 
 Runner = Callable[["RunSpec", Path], "RunResult"]
@@ -142,7 +143,8 @@ def _load_json(path: Path) -> dict[str, Any]:
 
 
 def _write_scenario(base: str, out: Path, name: str, **changes: Any) -> str:
-    """A copy of scenario ``base`` (repo-relative) with ``changes``, as ``out/<name>.json``."""
+    """A copy of scenario ``base`` (repo-relative or absolute) with ``changes``, as
+    ``out/<name>.json``."""
     d = _load_json(REPO / base)
     d.update(changes)
     d["name"] = name
@@ -176,6 +178,12 @@ def plan(out: Path, seeds: int = 3, quick: bool = False,
     for env in ("indoor", "outdoor"):
         hover[env] = (_write_scenario(SCENARIOS[env], sc_dir, f"quick_hover_{env}",
                                       hover_s=QUICK_HOVER_S) if quick else SCENARIOS[env])
+    # the comparison rows fly the same hovers; their landings (not measured) get a shorter
+    # window, since a naive system may never land and the sim would run on to the limit
+    cmp_hover = {env: _write_scenario(hover[env], sc_dir, f"cmp_hover_{env}",
+                                      land_timeout_s=COMPARISON_LAND_TIMEOUT_S)
+                 for env in ("indoor", "outdoor")
+                 if "fusion_off" in groups or "ratio_scale" in groups}
     runs: list[RunSpec] = []
     envs = ("indoor",) if quick else ("indoor", "outdoor")
     if "table1" in groups:
@@ -185,11 +193,11 @@ def plan(out: Path, seeds: int = 3, quick: bool = False,
         par_dir.mkdir(parents=True, exist_ok=True)
         pf = par_dir / "fusion_off.json"
         pf.write_text(json.dumps({"OBS_FUSION": 0}) + "\n")
-        runs += [RunSpec(f"fusion_off-{env}-s{s}", "fusion_off", env, hover[env], s,
+        runs += [RunSpec(f"fusion_off-{env}-s{s}", "fusion_off", env, cmp_hover[env], s,
                          params_file=str(pf), env=env)
                  for env in envs for s in range(1, n + 1)]
     if "ratio_scale" in groups:
-        runs += [RunSpec(f"ratio_scale-{env}-s{s}", "ratio_scale", env, hover[env], s,
+        runs += [RunSpec(f"ratio_scale-{env}-s{s}", "ratio_scale", env, cmp_hover[env], s,
                          companion_args=("--scale-mode=ratio",), env=env)
                  for env in envs for s in range(1, n + 1)]
     if "fig7" in groups:
@@ -237,7 +245,7 @@ def classify(returncode: int | None, report: dict[str, Any] | None, stderr: str,
         return "crashed", f"{report.get('crash_reason', 'crashed')}{extra}", tuple(notes)
     scale = report.get("scale") or {}
     if not math.isfinite(float(scale.get("initialised_at_s", math.nan))):
-        return "failed", "VSLAM never initialised (no map, no vision position)", tuple(notes)
+        return "failed", "VSLAM never initialised (no map, no vision position)", ()
     stop = str(report.get("stop_reason", ""))
     landed_cmd = any(c.get("command") == MAV_CMD_NAV_LAND and c.get("result") == 0
                      for c in report.get("commands") or [])
@@ -482,13 +490,16 @@ def hover_rows(results: Sequence[RunResult], group: str) -> dict[str, dict[str, 
             **{a: stats(_rms(r, a) for r in ok) for a in ("x", "y", "z", "xy")},
             "scale_error_pct": stats(_scale_err(r) for r in ok),
             "scale_rms_error_pct": stats(_scale_rms(r) for r in ok),
+            "landing_timed_out": sum(any(n.startswith("did not land") for n in r.notes)
+                                     for r in ok),
             "not_counted": [{"run": r.spec.run_id, "seed": r.spec.seed, "status": r.status,
                              "reason": r.reason} for r in rs if not r.ok],
         }
     return rows
 
 
-def compare(full: dict[str, Any], other: dict[str, Any], axis: str) -> dict[str, Any]:
+def compare(full: dict[str, Any], other: dict[str, Any], axis: str, unit: str = "m"
+            ) -> dict[str, Any]:
     """Is ``other`` (a comparison row) measurably worse than ``full`` on ``axis``? Worse
     when its mean is more than 10 % higher and above the full system's by more than twice
     the combined standard error (with one seed each: the 10 % alone), or when it lost
@@ -502,8 +513,8 @@ def compare(full: dict[str, Any], other: dict[str, Any], axis: str) -> dict[str,
     se = math.sqrt(o["std"] ** 2 / o["n"] + f["std"] ** 2 / f["n"])
     diff = o["mean"] - f["mean"]
     worse = (ratio > 1.1 and diff > 2.0 * se) or lost
-    why = (f"{o['mean']:.4f} vs {f['mean']:.4f} m ({ratio:.2f}x, difference "
-           f"{diff:+.4f} m, 2 SE {2 * se:.4f} m)")
+    why = (f"{o['mean']:.4f} vs {f['mean']:.4f} {unit} ({ratio:.2f}x, difference "
+           f"{diff:+.4f} {unit}, 2 SE {2 * se:.4f} {unit})")
     if lost:
         why += f"; {other['runs'] - other['ok']} of {other['runs']} flights did not count"
     return {"ratio": ratio, "worse": bool(worse), "why": why}
@@ -556,6 +567,8 @@ def summarise(results: Sequence[RunResult], fig6: dict[str, Any] | None) -> dict
         for env, row in rows.items():
             if env in table1:
                 row["vs_full"] = {a: compare(table1[env], row, a) for a in ("xy", "z")}
+                row["vs_full"]["scale_rms_error_pct"] = compare(
+                    table1[env], row, "scale_rms_error_pct", "%")
         comparison[g] = rows
     return {
         "table1": table1,
@@ -591,7 +604,8 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
           f"Generated by `{cmd}` at commit `{meta.get('commit', '?')}` on "
           f"{meta.get('date', '?')}: {len(results)} camera flights, {meta.get('jobs', 2)} at a "
           f"time, wall time **{meta.get('wall_s', math.nan) / 60:.1f} min** "
-          f"({meta.get('wall_s', math.nan):.0f} s)."
+          f"({meta.get('wall_s', math.nan):.0f} s)"
+          + _load_note(meta) + "."
           + (" `--quick`: one seed, short hovers, not the paper's protocol." if meta.get("quick")
              else ""), "",
           "Every flight is `sitl run --vision camera --speed 0` (the rendered downward camera, "
@@ -636,11 +650,12 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
           "no filter). Scale error: at the end of the hover; scale RMS: over every frame from "
           "the map on.", "",
           "| variant | env | x/y RMS [m] | z RMS [m] | scale error end [%] | scale RMS [%] | "
-          "flights counted | x/y vs full | z vs full |", "|---|---|---|---|---|---|---|---|---|"]
+          "flights counted | landing timed out | x/y vs full | z vs full | scale RMS vs full |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for env, row in t1.items():
         L.append(f"| full system | {env} | {_ms(row['xy'], 4)} | {_ms(row['z'], 4)} | "
                  f"{_ms(row['scale_error_pct'], 2)} | {_ms(row['scale_rms_error_pct'], 2)} | "
-                 f"{row['ok']} of {row['runs']} | | |")
+                 f"{row['ok']} of {row['runs']} | {row['landing_timed_out']} | | | |")
     verdicts: list[str] = []
     for g, gname in (("fusion_off", "fusion off"), ("ratio_scale", "ratio scale")):
         for env, row in summary["comparison"].get(g, {}).items():
@@ -657,20 +672,34 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
 
             L.append(f"| {gname} | {env} | {_ms(row['xy'], 4)} | {_ms(row['z'], 4)} | "
                      f"{_ms(row['scale_error_pct'], 2)} | {_ms(row['scale_rms_error_pct'], 2)} | "
-                     f"{row['ok']} of {row['runs']} | {cell('xy')} | {cell('z')} |")
-            for ax in ("xy", "z"):
+                     f"{row['ok']} of {row['runs']} | {row['landing_timed_out']} | "
+                     f"{cell('xy')} | {cell('z')} | {cell('scale_rms_error_pct')} |")
+            for ax in ("xy", "z", "scale_rms_error_pct"):
                 c = vs.get(ax)
                 if c and not c["worse"]:
-                    verdicts.append(f"- {gname}, {env}, {ax}: **not measurably worse** than the "
-                                    f"full system: {c['why']}.")
+                    what = "scale RMS" if ax.startswith("scale") else f"{ax} RMS"
+                    verdicts.append(f"- {gname}, {env}, {what}: **not measurably worse** than "
+                                    f"the full system: {c['why']}.")
             for nc in row["not_counted"]:
                 verdicts.append(f"- {gname}, {env}, seed {nc['seed']}: **{nc['status']}** — "
                                 f"{nc['reason']}")
     L += ["", "Worse means: mean more than 10 % above the full system's and by more than "
           "twice the combined standard error, or flights lost that the full system did not "
-          "lose.", ""]
+          "lose. Landing timed out: hovers flown to their end and counted whose landing (not "
+          "measured) did not finish in its window (30 s for the full system, "
+          f"{COMPARISON_LAND_TIMEOUT_S:.0f} s for the comparison rows).", ""]
     if verdicts:
         L += ["Where a row is not measurably worse, or did not fly:", "", *verdicts, ""]
+    ratio_rows = summary["comparison"].get("ratio_scale", {}).values()
+    if any(not (row.get("vs_full", {}).get("xy") or {"worse": True})["worse"]
+           for row in ratio_rows):
+        L += ["Why a wrong scale can leave the hover RMS alone: the vision position is "
+              "`origin + R p_map / lambda` (eq. 7), so a scale error moves it only in "
+              "proportion to the distance from the map's origin, the first keyframe. In a hover "
+              "the vehicle stays near that point, and the ratio's frame-to-frame scale noise "
+              "(one pressure reading's noise over the height) barely reaches the position; it "
+              "shows in the scale columns, and it would in any flight that moves away from the "
+              "origin (waypoints, or a push: see Fig. 10 for the full system).", ""]
     notes = meta.get("comparison_notes") or []
     L += [*notes, ""] if notes else []
     L += _runs_table([r for r in results if r.spec.group in ("fusion_off", "ratio_scale")],
@@ -746,6 +775,17 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
                      f"`{r.spec.command(runs_dir / r.spec.run_id)}` |")
         L.append("")
     return "\n".join(L) + "\n"
+
+
+def _load_note(meta: dict[str, Any]) -> str:
+    """How busy the shared machine was, and the flights' own CPU time."""
+    load, cpu = meta.get("load_average_1min"), meta.get("flights_cpu_s")
+    if not load or cpu is None:
+        return ""
+    n = meta.get("cpus") or 2
+    return (f", with the machine's 1-min load average at {load[0]:.1f} when it started and "
+            f"{load[1]:.1f} when it ended on {n} cores (other work shares them); the flights "
+            f"used {cpu / 60:.1f} CPU-minutes, {cpu / 60 / n:.1f} min of {n} cores")
 
 
 def _status(r: RunResult) -> str:
@@ -974,6 +1014,14 @@ def add_experiments_parser(sub: Any) -> None:
                    help="stop a flight after this long [s]")
 
 
+def _children_cpu_s() -> float:
+    """User + system CPU time of the finished child processes (the flights) [s]."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return float(ru.ru_utime + ru.ru_stime)
+
+
 def _commit() -> str:
     try:
         r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
@@ -1002,6 +1050,8 @@ def run_experiments(args: argparse.Namespace, runner: Runner | None = None) -> i
     out.mkdir(parents=True, exist_ok=True)
     runs_dir = (out / "runs").resolve()
     t0 = time.monotonic()
+    load0 = os.getloadavg()[0]
+    cpu0 = _children_cpu_s()
     specs = plan(out, args.seeds, args.quick, groups)
     fig6 = reference_step() if "fig6" in groups else None
     print(f"sitl experiments: {len(specs)} flights, {args.jobs} at a time; runs in {runs_dir}",
@@ -1025,6 +1075,9 @@ def run_experiments(args: argparse.Namespace, runner: Runner | None = None) -> i
         "wall_s": wall, "jobs": args.jobs, "seeds": 1 if args.quick else args.seeds,
         "quick": bool(args.quick), "groups": groups, "flights": len(specs),
         "flights_ok": sum(r.ok for r in results), "cpus": os.cpu_count(),
+        # the machine is shared: its load says how much of the wall time was ours
+        "load_average_1min": [load0, os.getloadavg()[0]],
+        "flights_cpu_s": _children_cpu_s() - cpu0,
     }
     summary = summarise(results, fig6)
     figures = []

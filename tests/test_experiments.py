@@ -69,6 +69,14 @@ def test_plan_flies_every_experiment_with_the_camera_and_fixed_seeds(tmp_path):
     t1 = [s for s in specs if s.group == "table1"]
     assert {s.scenario for s in t1} == {"scenarios/hover_indoor.json",
                                        "scenarios/hover_outdoor.json"}
+    # the comparison rows fly the same hovers, only their landing window is shorter
+    for s in specs:
+        if s.group in ("fusion_off", "ratio_scale"):
+            d = json.loads(Path(s.scenario).read_text())
+            base = json.loads((ex.REPO / ex.SCENARIOS[s.env]).read_text())
+            assert d.pop("land_timeout_s") == ex.COMPARISON_LAND_TIMEOUT_S
+            assert {k: v for k, v in d.items() if k not in ("name", "description")} == \
+                {k: v for k, v in base.items() if k not in ("name", "description")}
 
 
 def test_quick_plan_is_one_seed_with_short_hovers(tmp_path):
@@ -180,7 +188,7 @@ def test_results_written_from_fake_reports(tmp_path):
     cmp_ = res["comparison"]
     assert cmp_["fusion_off"]["indoor"]["vs_full"]["xy"]["worse"] is True
     assert cmp_["ratio_scale"]["indoor"]["vs_full"]["xy"]["worse"] is False
-    assert "ratio scale, indoor, xy: **not measurably worse**" in md
+    assert "ratio scale, indoor, xy RMS: **not measurably worse**" in md
     # every flight with its seed and the command that reproduces it
     assert len(res["runs"]) == 24
     for r in res["runs"]:
