@@ -442,6 +442,14 @@ class CompanionCore:
             texts.append(f"VSLAM init: scale not initialised ({out.reason})")
             return
         self.init.finished(t_usec, True, "")
+        # Anchor the map at the autopilot's estimate at the second view, not the first:
+        # the autopilot dead-reckoned in between (seconds after a reset), and the first fix
+        # of the new map then continues its estimate instead of stepping by that drift.
+        est = self._pos_at(t_usec)
+        scale = self.ekf.state().scale
+        if est is not None and scale > 0:
+            r = self.align.r_ned_map
+            self.align = MapAlignment(r, est - r @ pose.centre / scale)
         self._hold_after_init = True
         if self._maps > 0:
             self.reset_counter += 1
