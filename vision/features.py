@@ -169,6 +169,72 @@ def orb_descriptors(image: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, 
     return np.asarray(desc, np.uint8), np.array([k.class_id for k in kept], np.int64)
 
 
+def _twin_distance(px: np.ndarray, desc: np.ndarray, c_px: np.ndarray, c_desc: np.ndarray,
+                   max_hamming: int, min_separation_px: float, k: int) -> np.ndarray:
+    """Pixels from each point to the nearest of its ``k`` most similar corners that is a
+    look-alike (within ``max_hamming`` bits, farther than ``min_separation_px``); inf if
+    none."""
+    k = min(k, len(c_desc))
+    dist, nidx = cv2.batchDistance(np.asarray(desc, np.uint8), c_desc, cv2.CV_32S,
+                                   normType=cv2.NORM_HAMMING, K=k)
+    nidx = np.asarray(nidx).reshape(len(px), k)
+    sep = np.linalg.norm(c_px[np.clip(nidx, 0, len(c_px) - 1)] - px[:, None, :], axis=2)
+    alike = (np.asarray(dist).reshape(len(px), k) <= max_hamming) & (sep > min_separation_px)
+    alike &= nidx >= 0
+    return np.where(alike, sep, np.inf).min(axis=1)
+
+
+def ambiguity_radius_px(
+    image: np.ndarray,
+    pixels: np.ndarray,
+    descriptors: np.ndarray,
+    max_hamming: int = 48,
+    min_separation_px: float = 6.0,
+    n_corners: int = 1500,
+    neighbourhood_px: float = 80.0,
+) -> np.ndarray:
+    """How far each point's nearest look-alike is, in the same image (self-similarity).
+
+    ``pixels`` (N, 2) with their ORB ``descriptors`` (N, 32) from :func:`orb_descriptors`
+    on ``image``. The image's FAST corners (``n_corners`` spread over a 16 x 10 grid, level
+    0, as the relocaliser detects them) get ORB descriptors too; a corner farther than
+    ``min_separation_px`` from a point whose descriptor is within ``max_hamming`` bits of the
+    point's (among its 8 most similar) is a look-alike. A point without one of its own that
+    sits among corners most of which have look-alikes (at least 5 corners within
+    ``neighbourhood_px``, half of them) counts as self-similar too, with their median
+    distance: on a repeated pattern some points miss their twins (at the image border, where
+    corners get no descriptor), but not their neighbourhood.
+
+    Returns (N,) pixels to the nearest look-alike, inf when there is none. On natural
+    texture the nearest other descriptor is 55-85 bits away; on square paving (every joint
+    crossing alike) most are under 40: about 95 % of the points there come out finite, none
+    on the outdoor texture and a few percent on the indoor one.
+    """
+    px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+    out = np.full(len(px), np.inf)
+    if len(px) == 0:
+        return out
+    corners = detect_fast_grid(image, n_corners, 16, 10, threshold=10, n_levels=1,
+                               min_distance_px=5.0)
+    c_desc, c_idx = orb_descriptors(image, corners.pixels)
+    if len(c_idx) < 2:
+        return out
+    c_px = corners.pixels[c_idx]
+    out = _twin_distance(px, descriptors, c_px, c_desc, max_hamming, min_separation_px, 8)
+    lone = np.flatnonzero(np.isposinf(out))
+    if len(lone):
+        c_twin = _twin_distance(c_px, c_desc, c_px, c_desc, max_hamming, min_separation_px, 8)
+        sep = np.linalg.norm(c_px[None, :, :] - px[lone, None, :], axis=2)
+        near = (sep <= neighbourhood_px) & (sep > min_separation_px)
+        n_near = near.sum(axis=1)
+        alike = near & np.isfinite(c_twin)[None, :]
+        n_alike = alike.sum(axis=1)
+        self_similar = (n_near >= 5) & (2 * n_alike >= n_near)
+        for j in np.flatnonzero(self_similar):
+            out[lone[j]] = float(np.median(c_twin[alike[j]]))
+    return out
+
+
 def in_plane_angle_rad(r_a_b: np.ndarray) -> float:
     """Rotation about the optical axis (z) contained in a relative rotation ``R_a_b``.
 

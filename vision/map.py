@@ -11,6 +11,7 @@ created ("all features corresponding to that keyframe"), see :func:`keyframe_to_
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,7 +37,12 @@ class Keyframe:
 
 @dataclass
 class MapPoint:
-    """A 3D point in map coordinates, created by keyframe ``source_kf`` at ``source_px``."""
+    """A 3D point in map coordinates, created by keyframe ``source_kf`` at ``source_px``.
+
+    ``ambiguity_px``: distance [source keyframe pixels] to the nearest other corner of the
+    source keyframe that looks the same (:func:`vision.features.ambiguity_radius_px`): inf
+    for a distinctive point, finite on self-similar texture (paving), NaN when unknown.
+    """
 
     id: int
     position: np.ndarray
@@ -44,6 +50,7 @@ class MapPoint:
     source_px: np.ndarray
     descriptor: np.ndarray | None
     kfs: set[int] = field(default_factory=set)
+    ambiguity_px: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,7 @@ class MapSnapshot:
     ``point_ids`` (M,), ``positions`` (M, 3) map frame, ``source_kf`` (M,), ``source_px``
     (M, 2), ``descriptors`` (M, 32) uint8 and ``has_descriptor`` (M,). ``keyframes`` by id.
     ``version`` grows with every change; ``epoch`` grows with every reset.
+    ``ambiguity_px`` (M,): :attr:`MapPoint.ambiguity_px` of every point.
     """
 
     version: int
@@ -76,13 +84,19 @@ class MapSnapshot:
     has_descriptor: np.ndarray
     keyframes: dict[int, KeyframeView]
     index_of: dict[int, int]
+    ambiguity_px: np.ndarray
 
     @staticmethod
     def empty(epoch: int = 0) -> MapSnapshot:
         """A snapshot with no keyframes and no points."""
         return MapSnapshot(0, epoch, np.zeros(0, np.int64), np.zeros((0, 3)),
                            np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 32), np.uint8),
-                           np.zeros(0, bool), {}, {})
+                           np.zeros(0, bool), {}, {}, np.zeros(0))
+
+    @property
+    def distinctive(self) -> np.ndarray:
+        """(M,) bool: points with a descriptor and no look-alike in their keyframe."""
+        return self.has_descriptor & np.isposinf(self.ambiguity_px)
 
     @property
     def n_points(self) -> int:
@@ -135,13 +149,14 @@ class Map:
                 del kf.obs[pid]
 
     def add_point(self, position: np.ndarray, source_kf: int, source_px: np.ndarray,
-                  descriptor: np.ndarray | None, obs: dict[int, np.ndarray]) -> int:
+                  descriptor: np.ndarray | None, obs: dict[int, np.ndarray],
+                  ambiguity_px: float = math.inf) -> int:
         """Create a point seen by keyframes ``obs`` (keyframe id -> pixel); returns its id."""
         pid = self._next_pt
         self._next_pt += 1
         self.points[pid] = MapPoint(pid, np.asarray(position, dtype=np.float64), source_kf,
                                     np.asarray(source_px, dtype=np.float64), descriptor,
-                                    set(obs))
+                                    set(obs), float(ambiguity_px))
         for kid, px in obs.items():
             self.keyframes[kid].obs[pid] = np.asarray(px, dtype=np.float64)
         return pid
@@ -203,5 +218,6 @@ class Map:
                 has[i] = True
         kfs = {k: KeyframeView(k, kf.pose, kf.image, kf.time_usec, kf.small)
                for k, kf in self.keyframes.items()}
+        amb = np.array([p.ambiguity_px for p in pts], dtype=np.float64).reshape(-1)
         return MapSnapshot(self.version, self.epoch, ids, positions, source_kf, source_px, desc,
-                           has, kfs, {int(i): j for j, i in enumerate(ids)})
+                           has, kfs, {int(i): j for j, i in enumerate(ids)}, amb)

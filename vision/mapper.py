@@ -15,10 +15,14 @@ corners of the new keyframe matched by pyramidal KLT in a neighbouring keyframe 
 the local ground plane, forward-backward check, triangulation with a parallax test); run a
 local bundle adjustment over the new keyframe and its nearest neighbours, with the other
 keyframes that see those points fixed; drop observations and points with large errors.
+Every new point also gets its self-similarity (:func:`vision.features.ambiguity_radius_px`:
+how far its nearest look-alike lies in its keyframe), which the tracker uses to gate its
+KLT matches and the relocaliser to skip points on self-similar texture (paving).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import sys
@@ -32,6 +36,7 @@ import numpy as np
 from vision.bundle import BundleProblem, bundle_adjust
 from vision.camera import CameraModel
 from vision.features import (
+    ambiguity_radius_px,
     detect_fast_grid,
     in_plane_angle_rad,
     klt_from_patches,
@@ -193,8 +198,11 @@ class Mapper:
             m.add_keyframe(k2)
             desc, have = orb_descriptors(first.image, px_first)
             d_of = {int(i): desc[j] for j, i in enumerate(have)}
+            amb = ambiguity_radius_px(first.image, px_first[have], desc)
+            a_of = {int(i): float(amb[j]) for j, i in enumerate(have)}
             ids = np.array([m.add_point(points_map[i], k1.id, px_first[i], d_of.get(i),
-                                        {k1.id: px_first[i], k2.id: px_second[i]})
+                                        {k1.id: px_first[i], k2.id: px_second[i]},
+                                        a_of.get(i, math.nan))
                             for i in range(len(points_map))], dtype=np.int64)
         self._bundle(epoch, [k2.id], fixed_extra=[k1.id])
         with self._lock:
@@ -399,12 +407,16 @@ class Mapper:
         self._checkpoint(epoch)
         desc, have = orb_descriptors(kf.image, px)
         d_of = {int(i): desc[j] for j, i in enumerate(have)}
+        self._checkpoint(epoch)
+        amb = ambiguity_radius_px(kf.image, px[have], desc)
+        a_of = {int(i): float(amb[j]) for j, i in enumerate(have)}
         with self._lock:
             m = self._map
             if m.epoch != epoch or kf.id not in m.keyframes or pair.id not in m.keyframes:
                 raise _Abort
             for i in range(len(px)):
-                m.add_point(pts_map[i], kf.id, px[i], d_of.get(i), {kf.id: px[i], pair.id: p1[i]})
+                m.add_point(pts_map[i], kf.id, px[i], d_of.get(i), {kf.id: px[i], pair.id: p1[i]},
+                            a_of.get(i, math.nan))
             self.stats["points_created"] += len(px)
 
     # ------------------------------------------------------------------ bundle adjustment

@@ -1,8 +1,10 @@
 """Relocalisation against the stored map: ORB descriptors of the map points, PnP RANSAC.
 
 Every map point carries the rotation-invariant ORB descriptor of its source keyframe patch
-(:func:`vision.features.orb_descriptors`). When tracking is lost, ORB features of the frame
-are matched to them (Hamming distance, Lowe ratio test), a pose is found with
+(:func:`vision.features.orb_descriptors`); only distinctive points (no look-alike in their
+keyframe, :attr:`vision.map.MapSnapshot.distinctive`) are used, so self-similar ground
+such as paving cannot produce a pose shifted by a tile. When tracking is lost, ORB features
+of the frame are matched to them (Hamming distance, Lowe ratio test), a pose is found with
 ``cv2.solvePnPRansac`` on undistorted normalised coordinates and refined with the robust
 pose refinement; it is accepted only with enough inliers. Downward flight makes in-plane
 rotation the common change between a lost frame and the keyframes, hence the rotation
@@ -51,7 +53,9 @@ class Relocaliser:
 
     def relocalise(self, image: np.ndarray, snap: MapSnapshot) -> Relocalisation | None:
         """Pose of ``image`` in the map of ``snap``, or None."""
-        have = np.flatnonzero(snap.has_descriptor)
+        # points on self-similar texture (a look-alike in their keyframe) would match the
+        # wrong twin: only distinctive points take part
+        have = np.flatnonzero(snap.distinctive)
         if len(have) < self.min_inliers:
             return None
         # the same corners and descriptors as the map points': FAST on the grid, ORB at the

@@ -11,12 +11,17 @@ Use::
 
 Per frame (tracking): constant-velocity motion model -> prediction of the tracked map points
 -> pyramidal KLT from the previous frame seeded with the predicted positions (coarse to fine
-over the pyramid) -> robust pose refinement, Huber from the prediction then Tukey (coarse to
-fine) -> quality from the inlier count and fraction -> re-acquisition of map points that
-project into the view by KLT from their source keyframe (this also re-anchors old tracks to
-keyframe appearance, so 2D drift does not accumulate) -> keyframe request to the mapper when
-the view has moved enough. At most ``max_features`` (300) points are tracked per frame,
-spread over a grid. When lost, every frame tries :class:`vision.relocaliser.Relocaliser`.
+over the pyramid), a match dropped when its correction is large against the distance to its
+look-alikes (self-similar texture, :attr:`vision.map.MapPoint.ambiguity_px`) -> robust pose
+refinement, Huber from the prediction then Tukey (coarse to fine) -> quality from the
+inlier count and fraction (and the count of distinctive inliers: a pose that rests mostly
+on look-alike points is poor, and gives no keyframe; one with hardly any distinctive inlier
+is lost, as a tile-shifted pose over paving explains every look-alike) -> re-acquisition of
+map points that project into the view by KLT from their source keyframe (this also
+re-anchors old tracks to keyframe appearance, so 2D drift does not accumulate) -> keyframe
+request to the mapper when the view has moved enough. At most ``max_features`` (300) points
+are tracked per frame, spread over a grid. When lost, every frame tries
+:class:`vision.relocaliser.Relocaliser`.
 
 Frames: the map frame is the camera frame of the first initialisation keyframe (x right,
 y down in that image, z along its optical axis), in the arbitrary scale fixed by the
@@ -76,8 +81,12 @@ class TrackerConfig:
     fast_threshold: int = 12
     good_min_inliers: int = 40
     good_min_fraction: float = 0.55
+    good_min_distinct: int = 20
+    good_min_distinct_fraction: float = 0.5
+    ambiguity_gate: float = 0.4
     poor_min_inliers: int = 20
     poor_min_fraction: float = 0.3
+    poor_min_distinct: int = 10
     inlier_px: float = 2.5
     max_acquire_per_frame: int = 30
     acquire_min_batch: int = 10
@@ -179,6 +188,8 @@ class Tracker:
         self.reset_count = 0
         # cumulative seconds since the start of the last tracked frame at each stage
         self.last_timing_s: dict[str, float] = {}
+        # inliers of the last tracked frame whose map points are distinctive
+        self.last_distinct_inliers = 0
         self._clear()
 
     # ------------------------------------------------------------------ control
@@ -368,6 +379,27 @@ class Tracker:
         self._ids, self._px, self._age = self._ids[keep], self._px[keep], self._age[keep]
         self._pos = snap.positions[idx[keep]].reshape(-1, 3)
 
+    def _ambiguity_gate_px(self, snap: MapSnapshot, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """For the tracked points: the largest KLT correction [px] that cannot be a jump to a
+        look-alike (``ambiguity_gate`` times the look-alike distance, scaled from the source
+        keyframe to this view; inf for distinctive points), and which points are
+        distinctive."""
+        idx = np.fromiter((snap.index_of[int(i)] for i in self._ids), np.int64, len(self._ids))
+        amb = snap.ambiguity_px[idx]
+        distinct = snap.has_descriptor[idx] & np.isposinf(amb)
+        finite = np.flatnonzero(np.isfinite(amb))
+        gate = np.full(len(idx), np.inf)
+        if len(finite):
+            src = snap.source_kf[idx[finite]]
+            centres = {int(k): snap.keyframes[int(k)].pose.centre for k in np.unique(src)
+                       if int(k) in snap.keyframes}
+            src_c = np.array([centres.get(int(k), pose.centre) for k in src]).reshape(-1, 3)
+            x = self._pos[finite]
+            scale = (np.linalg.norm(x - src_c, axis=1)
+                     / np.maximum(np.linalg.norm(x - pose.centre, axis=1), 1e-9))
+            gate[finite] = self.config.ambiguity_gate * amb[finite] * scale
+        return gate, distinct
+
     def _predict(self) -> Pose:
         assert self._pose is not None
         return self._pose.retract(self._velocity * self.config.motion_decay)
@@ -388,6 +420,9 @@ class Tracker:
         bad = ~np.isfinite(guess).all(axis=1)
         guess[bad] = self._px[bad]
         p1, ok = self._klt(prev_img, image, self._px, guess, cfg.klt_levels)
+        # on self-similar texture a large correction may be a jump to the look-alike
+        gate, distinct = self._ambiguity_gate_px(snap, pred)
+        ok &= ~(np.linalg.norm(p1 - guess, axis=1) > gate)
         tm["klt"] = time.perf_counter() - t0
         if ok.sum() < cfg.poor_min_inliers:
             return self._lose(time_usec, n_att, t0)
@@ -398,9 +433,16 @@ class Tracker:
         inl[np.flatnonzero(ok)[ref.inliers]] = True
         n_in = int(inl.sum())
         frac = n_in / max(n_att, 1)
-        if n_in >= cfg.good_min_inliers and frac >= cfg.good_min_fraction:
+        # a pose resting mostly on look-alike points is only as good as the motion model:
+        # poor, and no keyframes from it
+        n_distinct = int((inl & distinct).sum())
+        self.last_distinct_inliers = n_distinct
+        if (n_in >= cfg.good_min_inliers and frac >= cfg.good_min_fraction
+                and n_distinct >= max(cfg.good_min_distinct,
+                                      cfg.good_min_distinct_fraction * n_in)):
             quality = TrackingQuality.GOOD
-        elif n_in >= cfg.poor_min_inliers and frac >= cfg.poor_min_fraction:
+        elif (n_in >= cfg.poor_min_inliers and frac >= cfg.poor_min_fraction
+                and n_distinct >= cfg.poor_min_distinct):
             quality = TrackingQuality.POOR
         else:
             return self._lose(time_usec, n_att, t0)

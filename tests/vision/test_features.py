@@ -102,3 +102,31 @@ def test_patch_klt_undoes_yaw_between_views():
         fine = np.isfinite(plain).all(axis=1)
         fine[fine] &= np.linalg.norm(plain[fine] - truth[ok][fine], axis=1) < 0.5
         assert fine.mean() < 0.5
+
+
+@pytest.mark.parametrize(("kind", "height_m", "lo", "hi"), [
+    ("outdoor", 1.5, 0.0, 0.12),
+    ("outdoor", 3.0, 0.0, 0.12),
+    ("indoor", 1.5, 0.0, 0.12),
+    ("paving", 1.5, 0.9, 1.0),
+    ("paving", 3.0, 0.85, 1.0),
+])
+def test_ambiguity_radius_finds_look_alikes_on_paving_only(kind, height_m, lo, hi):
+    from sim.world import PoorRegion
+    from vision.features import ambiguity_radius_px
+
+    regions = (PoorRegion("paving", -20.0, 20.0, -20.0, 20.0),) if kind == "paving" else ()
+    world = make_world(WorldConfig(kind="indoor" if kind == "indoor" else "outdoor", seed=1,
+                                   texel_m=0.008, size_texels=1024, poor_regions=regions))
+    img = CameraRenderer(CAL, world, seed=0).render(np.array([0.0, 0.0, -height_m]),
+                                                    np.array([1.0, 0, 0, 0]))
+    c = detect_fast_grid(img, 150, threshold=12, min_distance_px=10.0)
+    desc, idx = orb_descriptors(img, c.pixels)
+    r = ambiguity_radius_px(img, c.pixels[idx], desc)
+    finite = np.isfinite(r)
+    assert lo <= finite.mean() <= hi, finite.mean()
+    if kind == "paving":
+        # the look-alikes are other joint crossings: a fraction of a tile to a few tiles away
+        tile_px = 0.3 / height_m * CAL.focal_px()
+        assert 0.2 * tile_px < np.median(r[finite]) < 3.0 * tile_px
+        assert (r[finite] > 6.0).all()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from sim.camera import CameraRenderer, Waypoint, demo_waypoints, quat_to_rot
-from sim.world import PoorRegion, WorldConfig, make_world
+from sim.world import PoorRegion, WorldConfig, make_world, scatter_objects
 from tests.vision.conftest import fly, tracked_pairs
 from vision.camera import R_BODY_CAM
 from vision.evaluation import absolute_trajectory_error, path_length
@@ -58,6 +58,36 @@ def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_r
     # the keyframe cap held
     assert max(r.n_keyframes for r in results) <= tracker.config.mapper.max_keyframes
     assert tracker.mapper.stats["keyframes_dropped"] > 0
+
+
+def test_flight_over_3d_objects_tracks_a_non_planar_scene(camera):
+    """Boxes and cylinders up to 1 m tall under a 3 m flight (the ground is 2.1-4.2 m
+    below the camera): occlusions and parallax that a plane cannot explain."""
+    objects = scatter_objects(7, 10, (-4.0, 4.0), (-4.5, 4.5), max_height_m=1.0)
+    world = make_world(WorldConfig(kind="outdoor", seed=1, texel_m=0.006, size_texels=4096,
+                                   objects=objects))
+    ren = CameraRenderer(camera, world, seed=2)
+    uu, vv = np.meshgrid(np.arange(0, 752, 16), np.arange(0, 480, 16))
+    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    on_objects = []
+
+    def seen(s, r):
+        _, which = ren.surface_point(s.pos_ned_m, s.q_wxyz, pix)
+        on_objects.append(float((which >= 0).mean()))
+
+    wps = demo_waypoints(30.0, height_m=3.0, seed=0)
+    tracker = Tracker(camera, threaded_mapper=False)
+    samples, results = fly(tracker, ren, wps, rate_hz=10.0, on_frame=seen)
+    after = [r for s, r in zip(samples, results, strict=True) if s.time_usec > 3.5e6]
+    # objects fill a good part of the view all the way
+    seen_frac = np.array(on_objects)
+    assert seen_frac.min() > 0.02 and seen_frac.mean() > 0.06, (seen_frac.min(), seen_frac.mean())
+    assert all(r.quality is not TrackingQuality.LOST for r in after)
+    est, gt = tracked_pairs(samples, results, 3.55)
+    flown = path_length(gt)
+    assert flown > 8.0
+    ate = absolute_trajectory_error(est, gt)
+    assert ate.rmse < 0.01 * flown, (ate.rmse, flown)
 
 
 def test_uniform_floor_goes_poor_then_lost_then_relocalises(camera):
@@ -108,6 +138,64 @@ def test_uniform_floor_goes_poor_then_lost_then_relocalises(camera):
     est2, gt2 = tracked_pairs(samples[i_back:], results[i_back:])
     err = np.linalg.norm(ate.alignment.apply(est2) - gt2, axis=1)
     assert np.median(err) < 0.05
+
+
+def test_paving_gives_no_wrong_pose_and_relocalises_after(camera):
+    """Self-similar paving (0.30 m tiles, every joint crossing alike): a pose shifted by a
+    tile would explain every point on it. The tracker may go on over the paving while its
+    pose stays right, but must say poor or lost rather than give a wrong pose, and once
+    the natural texture is back it relocalises against the stored keyframes, no reset."""
+    region = PoorRegion("paving", 4.0, 30.0, -14.0, 14.0)
+    world = make_world(WorldConfig(kind="outdoor", seed=1, texel_m=0.008, size_texels=4096,
+                                   poor_regions=(region,)))
+    ren = CameraRenderer(camera, world, seed=3)
+    h = 1.5
+    # out over the paving, a yaw turn there, and back
+    wps = [Waypoint(0, (0, 0, -h)), Waypoint(1, (0, 0, -h)), Waypoint(3, (0, 0.3, -h)),
+           Waypoint(4, (0, 0.3, -h)), Waypoint(14, (8, 0.3, -h)), Waypoint(15, (8, 0.3, -h)),
+           Waypoint(18, (8, 0.3, -h), 1.0), Waypoint(25, (0, 0.3, -h), 1.0)]
+    uu, vv = np.meshgrid(np.arange(0, 752, 16), np.arange(0, 480, 16))
+    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    paved = []
+
+    def frac(s, r):
+        g = ren.ground_point(s.pos_ned_m, s.q_wxyz, pix)
+        paved.append(float(region.contains(g[:, 0], g[:, 1]).mean()))
+
+    tracker = Tracker(camera, threaded_mapper=False)
+    samples, results = fly(tracker, ren, wps, rate_hz=10.0, on_frame=frac)
+    t = np.array([s.time_usec for s in samples]) / 1e6
+    pav = np.array(paved)
+    q = [r.quality for r in results]
+    # the map's frame against the truth, from the frames over natural ground on the way out
+    est, gt = tracked_pairs([s for s in samples if s.time_usec < 8e6],
+                            [r for s, r in zip(samples, results, strict=True)
+                             if s.time_usec < 8e6], 3.55)
+    align = absolute_trajectory_error(est, gt).alignment
+    given = [i for i, r in enumerate(results) if r.ok and t[i] >= 3.55]
+    err = np.array([np.linalg.norm(align.apply(results[i].position_map[None])[0]
+                                   - samples[i].pos_ned_m) for i in given])
+    sigma_m = np.array([np.sqrt(np.trace(results[i].covariance[:3, :3])) for i in given])
+    sigma_m *= align.scale
+    # no pose given out is wrong: each within its own uncertainty, all within 2 cm (a tile
+    # is 30 cm), over the paving too
+    assert np.all(err < 3.0 * sigma_m + 0.005), err.max()
+    assert err.max() < 0.02
+    on_paving = [i for i in given if pav[i] > 0.5]
+    assert len(on_paving) >= 10  # it did go on over the paving for a while
+    # a view of paving only is never good, and the tracker is lost out there
+    assert not any(q[i] is TrackingQuality.GOOD for i in range(len(q)) if pav[i] >= 0.99)
+    first_lost = next(i for i in range(len(q)) if t[i] > 4 and q[i] is TrackingQuality.LOST)
+    assert pav[first_lost] > 0.9 and TrackingQuality.POOR in q[:first_lost]
+    # ... and no relocalisation there either; it comes back over the natural texture
+    back = [i for i in range(first_lost, len(results)) if results[i].relocalised]
+    assert back, "never relocalised"
+    assert all(pav[i] < 0.9 for i in back)
+    assert pav[back[0]] < 0.9 and t[back[0]] > 15.0
+    assert results[-1].quality is TrackingQuality.GOOD
+    assert all(r.reset_count == 0 for r in results)
+    after = [i for i in given if i >= back[0]]
+    assert len(after) > 0.9 * (len(results) - back[0])
 
 
 def _cap_flight(duration_s, h=2.0, seed=5):
