@@ -128,6 +128,14 @@ class Battery:
         return p.cells * cell - self.current_a * p.r_internal_ohm
 
 
+def _int(x: float, limit: int) -> int:
+    """``x`` rounded into a field of +-``limit`` (NaN: 0): a diverged estimate (speeds past
+    327 m/s do not fit GLOBAL_POSITION_INT's int16 cm/s) must not stop the autopilot."""
+    if not math.isfinite(x):
+        return 0 if math.isnan(x) else (limit if x > 0 else -limit)
+    return max(-limit, min(limit, int(round(x))))
+
+
 class Telemetry:
     """Builds each streamed message from the flight core (see module docstring)."""
 
@@ -194,9 +202,9 @@ class Telemetry:
         yaw = quat_to_euler(self.core.att.q_wxyz)[2]
         hdg = int(round(math.degrees(yaw) % 360.0 * 100)) % 36000
         return M.MAVLink_global_position_int_message(
-            self._ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-            int(round(-p[2] * 1000)), int(v[0] * 100), int(v[1] * 100),
-            int(v[2] * 100), hdg)
+            self._ms, _int(lat * 1e7, 2**31 - 1), _int(lon * 1e7, 2**31 - 1),
+            _int(alt * 1000, 2**31 - 1), _int(-p[2] * 1000, 2**31 - 1), _int(v[0] * 100, 32767),
+            _int(v[1] * 100, 32767), _int(v[2] * 100, 32767), hdg)
 
     def home_position(self) -> mavlink.MAVLink_message:
         lat, lon, alt = self._home()

@@ -176,6 +176,9 @@ class CompanionCore:
         self._pending: list[tuple[int, int, float]] = []  # (t, kind 0 imu / 1 baro, value)
         self._q_last: tuple[float, float, float, float] | None = None
         self.armed = False
+        # on the ground for sure: a HEARTBEAT has said disarmed (a companion started in
+        # flight must not take the flight's pressure and acceleration for the ground's)
+        self.known_disarmed = False
         self.accel_bias_up_mps2 = 0.0
         self._rest_n = 0
         self.ground_alt_m = 0.0
@@ -213,7 +216,7 @@ class CompanionCore:
         if q is None:
             return
         a_up = vertical_accel_up_mps2(q, accel_frd_mps2)  # type: ignore[arg-type]
-        if not self.armed:
+        if self.known_disarmed:
             # At rest on the ground the vertical acceleration is zero: what the IMU reads is
             # its bias, which the EKF (paper eq. 3) does not model and would integrate.
             self._rest_n += 1
@@ -229,7 +232,7 @@ class CompanionCore:
         if not (math.isfinite(pressure_hpa) and 100.0 < pressure_hpa < 1200.0):
             return
         alt = pressure_altitude_m(pressure_hpa)
-        if not self.armed:
+        if self.known_disarmed:
             # the pressure altitude of the ground where the vehicle stands (the arming point)
             self._ground_n += 1
             self.ground_alt_m += (alt - self.ground_alt_m) / self._ground_n
@@ -243,6 +246,7 @@ class CompanionCore:
     def on_heartbeat(self, armed: bool, custom_mode: int) -> None:
         """The autopilot's HEARTBEAT."""
         self.armed = armed
+        self.known_disarmed = not armed
         self.custom_mode = custom_mode
 
     @property

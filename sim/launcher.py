@@ -603,6 +603,9 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--no-router", action="store_true",
                    help="with --vision camera: do not start zenohd even when installed")
     add_experiments_parser(sub)
+    from sim import faults  # imports this module: loaded once it is complete
+
+    faults.add_parser(sub)
     return p
 
 
@@ -622,6 +625,10 @@ def main(argv: list[str] | None = None) -> int:
         return up(args)
     if args.cmd == "experiments":
         return run_experiments(args)
+    if args.cmd == "faults":
+        from sim import faults
+
+        return faults.main(args)
     return 2
 
 

@@ -104,8 +104,27 @@ def main(argv: list[str] | None = None) -> int:
             if not confirm(udp, target, parser, src):
                 print("mocap: error: the autopilot did not answer within 20 s", file=sys.stderr)
                 return 1
+        else:
+            # no sample (a vision dropout): still read what the autopilot streams to us, or
+            # the socket fills up and the next confirmation is lost with the overflow
+            drain(udp)
         sync.sendall(b'{"done": true}\n')
     return 0
+
+
+def drain(udp: socket.socket) -> int:
+    """Read and drop every datagram waiting on ``udp``; returns how many."""
+    n = 0
+    udp.setblocking(False)
+    try:
+        while True:
+            udp.recv(65536)
+            n += 1
+    except (BlockingIOError, InterruptedError):
+        pass
+    finally:
+        udp.settimeout(0.5)
+    return n
 
 
 def confirm(udp: socket.socket, target: tuple[str, int], parser: Parser, src: MocapSource,
