@@ -30,16 +30,19 @@ def outdoor_renderer(camera, outdoor_world):
 
 
 def fly(tracker, renderer, waypoints, rate_hz=20.0, finish_init_s=3.5, on_frame=None,
-        cpu_times=None):
+        cpu_times=None, exposure_s=0.0, blur_samples=5):
     """Render a scripted flight into a tracker, PTAM-style init (start at 0, finish at
     ``finish_init_s``). Returns (samples, results). ``cpu_times``: a list that receives the
-    CPU time of this thread spent in each ``process`` call (immune to other processes)."""
+    CPU time of this thread spent in each ``process`` call (immune to other processes).
+    ``exposure_s`` > 0: motion blur over that exposure from the flight's velocity and body
+    rate (``blur_samples`` renders averaged)."""
     samples = scripted_flight(waypoints, rate_hz)
     results = []
     tracker.start_initialisation()
     finished = False
     for s in samples:
-        img = renderer.render(s.pos_ned_m, s.q_wxyz)
+        img = renderer.render(s.pos_ned_m, s.q_wxyz, s.vel_ned_mps, s.omega_body_rps,
+                              exposure_s=exposure_s, blur_samples=blur_samples)
         c0 = time.thread_time()
         r = tracker.process(img, s.time_usec)
         if cpu_times is not None:

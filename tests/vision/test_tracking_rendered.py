@@ -60,6 +60,41 @@ def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_r
     assert tracker.mapper.stats["keyframes_dropped"] > 0
 
 
+@pytest.mark.parametrize("duration_s", [
+    20.0,
+    pytest.param(60.0, marks=pytest.mark.skipif(not SLOW, reason="set MONOFLIGHT_SLOW=1")),
+])
+def test_outdoor_flight_with_motion_blur_never_lost_and_ate_under_1_percent(
+        camera, outdoor_renderer, duration_s):
+    """The demo flight with a 20 ms exposure: at 1 m/s and 3 m the ground smears by about
+    2.5 px, yaw turns smear the image edges by up to 10 px."""
+    exposure_s = 0.020
+    wps = demo_waypoints(duration_s, height_m=3.0, seed=0)
+    tracker = Tracker(camera, threaded_mapper=False)
+    samples, results = fly(tracker, outdoor_renderer, wps, rate_hz=10.0,
+                           exposure_s=exposure_s, blur_samples=5)
+    after = [r for s, r in zip(samples, results, strict=True) if s.time_usec > 3.5e6]
+    assert len(after) >= duration_s * 10.0
+    assert all(r.quality is not TrackingQuality.LOST for r in after)
+    assert np.mean([r.quality is TrackingQuality.GOOD for r in after]) > 0.95
+    est, gt = tracked_pairs(samples, results, 3.55)
+    flown = path_length(gt)
+    assert flown > duration_s / 4.0
+    ate = absolute_trajectory_error(est, gt)
+    assert ate.rmse < 0.01 * flown, (ate.rmse, flown)
+    # the blur was there: at the fastest turn the blurred frame has clearly less detail
+    fast = max(samples, key=lambda s: np.linalg.norm(s.omega_body_rps))
+    ren = CameraRenderer(camera, outdoor_renderer.world, seed=0, noise_std=0.0)
+    sharp = ren.render(fast.pos_ned_m, fast.q_wxyz).astype(np.float32)
+    blurred = ren.render(fast.pos_ned_m, fast.q_wxyz, fast.vel_ned_mps, fast.omega_body_rps,
+                         exposure_s=exposure_s, blur_samples=5).astype(np.float32)
+
+    def detail(img):
+        return float(np.abs(np.diff(img, axis=1)).mean() + np.abs(np.diff(img, axis=0)).mean())
+
+    assert detail(blurred) < 0.9 * detail(sharp)
+
+
 def test_flight_over_3d_objects_tracks_a_non_planar_scene(camera):
     """Boxes and cylinders up to 1 m tall under a 3 m flight (the ground is 2.1-4.2 m
     below the camera): occlusions and parallax that a plane cannot explain."""
