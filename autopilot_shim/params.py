@@ -67,7 +67,7 @@ _TABLE: list[Param] = [
        "source without vision)"),
     _p("OBS_BARO_P2", -1.5, -50.0, -0.05, "rad/s", "Baro height observer pole 2"),
     _p("OBS_BARO_P3", -2.0, -50.0, -0.05, "rad/s", "Baro height observer pole 3"),
-    _p("OBS_DR_TOUT", 2.0, 0.0, 30.0, "s", "Fly x/y on IMU dead reckoning for at most this "
+    _p("OBS_DR_TOUT", 5.0, 0.0, 30.0, "s", "Fly x/y on IMU dead reckoning for at most this "
        "long after the last position input (then level, holding the height)"),
     _p("OBS_TIMEOUT", 0.5, 0.05, 10.0, "s", "No position input for this long: coast (hold)"),
     _p("OBS_DELAY_COMP", 1, 0, 1, "", "Apply position input at its capture time (1) or on "

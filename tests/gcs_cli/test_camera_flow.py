@@ -488,11 +488,6 @@ def test_land_and_disarm(fl):
     assert tail.modes[-1][2] is False
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "measured 0.12-0.17 m: the new map is anchored at the autopilot's estimate at its first "
-    "view, and the estimate coasts on the IMU until the second (5.8-6.5 s with one failed "
-    "two-view attempt), so the first new fix steps by that drift (companion/core.py "
-    "alignment; not changed here)"))
 def test_the_vslam_reset_kept_the_estimate_continuous(fl):
     """The reset's figures from the flight: the autopilot's LOCAL_POSITION_NED never
     stepped by 0.1 m between two samples (the new map continues the old frame)."""
