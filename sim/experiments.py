@@ -71,6 +71,7 @@ QUICK_EVENT_AT_S = 3.0
 QUICK_RECOVERY_S = 7.0
 MAV_CMD_NAV_LAND = 21
 COMPARISON_LAND_TIMEOUT_S = 15.0  # the scenarios' default is 30 s
+MAX_LOST_FRACTION = 0.1  # tracking lost longer than this share of the hover: not counted
 SCALE_BAND = 0.05  # Fig. 7's own convergence band (the report's converged_after_s uses 2 %)
 
 Runner = Callable[["RunSpec", Path], "RunResult"]
@@ -256,8 +257,9 @@ def classify(returncode: int | None, report: dict[str, Any] | None, stderr: str,
     elif not stop.endswith("landed and disarmed"):
         return "failed", (f"did not end in a normal landing: {stop or 'no stop reason'}"
                           + "".join(f"; {n}" for n in notes)), tuple(notes)
-    if span > 0 and lost > 0.5 * span:
-        return "failed", f"tracking lost {lost:.1f} s of the {span:.0f} s hover", tuple(notes)
+    if span > 0 and lost > MAX_LOST_FRACTION * span:
+        return "failed", (f"tracking lost {lost:.1f} s of the {span:.0f} s hover: not a "
+                          "vision hover"), tuple(notes)
     return "ok", "", tuple(notes)
 
 
@@ -507,17 +509,18 @@ def compare(full: dict[str, Any], other: dict[str, Any], axis: str, unit: str = 
     f, o = full[axis], other[axis]
     lost = other["runs"] - other["ok"] > full["runs"] - full["ok"]
     if o["n"] == 0 or f["n"] == 0:
-        return {"ratio": math.nan, "worse": lost,
+        return {"ratio": math.nan, "worse": lost, "worse_by_value": False, "lost": lost,
                 "why": "no flight counted" + ("; more flights lost" if lost else "")}
     ratio = o["mean"] / f["mean"] if f["mean"] > 0 else math.inf
     se = math.sqrt(o["std"] ** 2 / o["n"] + f["std"] ** 2 / f["n"])
     diff = o["mean"] - f["mean"]
-    worse = (ratio > 1.1 and diff > 2.0 * se) or lost
+    by_value = ratio > 1.1 and diff > 2.0 * se
     why = (f"{o['mean']:.4f} vs {f['mean']:.4f} {unit} ({ratio:.2f}x, difference "
            f"{diff:+.4f} {unit}, 2 SE {2 * se:.4f} {unit})")
     if lost:
         why += f"; {other['runs'] - other['ok']} of {other['runs']} flights did not count"
-    return {"ratio": ratio, "worse": bool(worse), "why": why}
+    return {"ratio": ratio, "worse": bool(by_value or lost), "worse_by_value": bool(by_value),
+            "lost": bool(lost), "why": why}
 
 
 def fig7_rows(results: Sequence[RunResult]) -> list[dict[str, Any]]:
@@ -567,8 +570,9 @@ def summarise(results: Sequence[RunResult], fig6: dict[str, Any] | None) -> dict
         for env, row in rows.items():
             if env in table1:
                 row["vs_full"] = {a: compare(table1[env], row, a) for a in ("xy", "z")}
-                row["vs_full"]["scale_rms_error_pct"] = compare(
-                    table1[env], row, "scale_rms_error_pct", "%")
+                if g == "ratio_scale":  # the fusion does not touch the scale
+                    row["vs_full"]["scale_rms_error_pct"] = compare(
+                        table1[env], row, "scale_rms_error_pct", "%")
         comparison[g] = rows
     return {
         "table1": table1,
@@ -665,9 +669,14 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
                 c = vs.get(ax)
                 if not c:
                     return "-"
-                verdict = "**worse**" if c["worse"] else "not measurably worse"
                 if not math.isfinite(c["ratio"]):
-                    return f"{verdict} ({c['why']})"
+                    return ("**worse**: " if c["worse"] else "") + c["why"]
+                if c["worse_by_value"]:
+                    verdict = "**worse**"
+                elif c["lost"]:
+                    verdict = "**worse**: flights lost (counted ones not measurably worse)"
+                else:
+                    verdict = "not measurably worse"
                 return f"{_f(c['ratio'], 2)}x, {verdict}"
 
             L.append(f"| {gname} | {env} | {_ms(row['xy'], 4)} | {_ms(row['z'], 4)} | "
@@ -676,7 +685,7 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
                      f"{cell('xy')} | {cell('z')} | {cell('scale_rms_error_pct')} |")
             for ax in ("xy", "z", "scale_rms_error_pct"):
                 c = vs.get(ax)
-                if c and not c["worse"]:
+                if c and not c["worse_by_value"] and math.isfinite(c["ratio"]):
                     what = "scale RMS" if ax.startswith("scale") else f"{ax} RMS"
                     verdicts.append(f"- {gname}, {env}, {what}: **not measurably worse** than "
                                     f"the full system: {c['why']}.")

@@ -109,6 +109,8 @@ REPORT_OK = {"crashed": False, "crash_reason": "", "stop_reason": "stopped by sc
     (0, {**REPORT_OK, "stop_reason": "stopped by scenario: the vehicle had landed and disarmed "
          "before the land command (failsafe)"}, "", False, "failed", "failsafe"),
     (0, {**REPORT_OK, "vslam": {"lost_s": 20.0}}, "", False, "failed", "tracking lost 20.0 s"),
+    (0, {**REPORT_OK, "vslam": {"lost_s": 3.5}}, "", False, "failed", "not a vision hover"),
+    (0, {**REPORT_OK, "vslam": {"lost_s": 2.5}}, "", False, "ok", ""),  # under 10 % of 30 s
     (0, {**REPORT_OK, "stop_reason": "time limit reached"}, "", False, "failed",
      "time limit reached"),  # no land command: the hover did not end as planned
     (0, {**REPORT_OK, "stop_reason": "time limit reached",
@@ -149,6 +151,7 @@ def test_compare_calls_worse_only_beyond_the_spread(full, other, worse):
 def test_compare_counts_lost_flights_as_worse():
     c = ex.compare(_row([0.01, 0.01, 0.01]), _row([0.01], runs=3), "xy")
     assert c["worse"] and "2 of 3 flights did not count" in c["why"]
+    assert c["lost"] and not c["worse_by_value"]
 
 
 def fake_runner(spec, runs_dir):
