@@ -23,6 +23,7 @@ import math
 import os
 import select
 import socket
+import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -192,6 +193,7 @@ class ShimDaemon:
         self.setpoints_rejected = 0
         self.forwarded = 0
         self.geofence_rejected = 0  # offboard setpoints outside the geofence, ignored
+        self.handler_errors = 0  # messages whose handler raised (dropped, logged)
         self.foreign_ignored = 0  # commands, setpoints, parameters for another system
         self._texted: dict[str, tuple[int, int]] = {}  # kind -> (count, time) last reported
 
@@ -256,10 +258,10 @@ class ShimDaemon:
                     break
                 except OSError:
                     break
-                budget -= len(data)
                 if len(data) > MAX_DATAGRAM_IN:
-                    ln.oversized += 1
+                    ln.oversized += 1  # dropped unparsed: costs no parse budget
                     continue
+                budget -= len(data)
                 authentic = False
                 for m in ln.parser.feed_datagram(data):
                     if ln.verifier is not None and ln.verifier.check(
@@ -268,7 +270,15 @@ class ShimDaemon:
                     authentic = True
                     ln.received += 1
                     self._log(m.get_msgbuf())
-                    self.handle(m, ln)
+                    try:
+                        self.handle(m, ln)
+                    except (ValueError, OverflowError, TypeError, ArithmeticError,
+                            struct.error, IndexError, KeyError) as exc:
+                        # A message its handler cannot take is dropped, never the flight:
+                        # counted and logged (each is a bug to fix, as fuzzing finds them).
+                        self.handler_errors += 1
+                        log.warning("%s link: %s dropped: %s: %s", ln.name, m.get_type(),
+                                    type(exc).__name__, exc)
                 if authentic:  # only a sender of valid (and, if signing, signed) frames
                     ln.add_peer(addr)
         self.flush()
@@ -305,7 +315,10 @@ class ShimDaemon:
             return
         mid = m.get_msgId()
         if mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
-            ok = self.core.position_input(int(m.usec), (m.x, m.y, m.z), int(m.reset_counter))
+            # a position farther than any setpoint may be (10 km) is not a measurement
+            # (fuzzing found 3.4e38 m taken as one, overflowing the telemetry)
+            ok = all(abs(v) <= SETPOINT_LIMIT_M for v in (m.x, m.y, m.z)) and (
+                self.core.position_input(int(m.usec), (m.x, m.y, m.z), int(m.reset_counter)))
             if ok:
                 self.vision_accepted += 1
             else:
@@ -436,10 +449,16 @@ class ShimDaemon:
         core = self.core
         cmd = core.commander
         c = m.command
+        for i in INTEGER_PARAMS.get(c, ()):
+            # fuzzing found NaN or inf here raising in int() and stopping the autopilot
+            v = getattr(m, f"param{i}")
+            if not (math.isfinite(v) and abs(v) < 2**31):
+                return Outcome(Result.DENIED, f"Command {c}: param{i} is not a number")
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if m.param1 >= 0.5:
                 return cmd.arm(core.status())
-            return cmd.disarm(force=int(round(m.param2)) == 21196)
+            force = math.isfinite(m.param2) and round(m.param2) == FORCE_DISARM_MAGIC
+            return cmd.disarm(force=force)
         if c == mavlink.MAV_CMD_NAV_TAKEOFF:
             alt = m.param7 if mid_is_long(m) else m.z
             home_alt = core.params["NAV_HOME_ALT"]
@@ -755,6 +774,16 @@ class ShimDaemon:
 
 
 SETPOINT_LIMIT_M = 10_000.0
+FORCE_DISARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: disarm even in flight
+# Command parameters read as integers: a command with NaN or inf there is denied.
+INTEGER_PARAMS: dict[int, tuple[int, ...]] = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: (1,),
+    mavlink.MAV_CMD_MISSION_START: (1,),
+    mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: (1,),
+    mavlink.MAV_CMD_DO_SET_MODE: (1, 2, 3),
+    mavlink.MAV_CMD_REQUEST_MESSAGE: (1,),
+    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: (1,),
+}
 # Mission messages that change what is stored or flown: they must name this system.
 MISSION_WRITES = {
     mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,

@@ -9,7 +9,12 @@ from typing import BinaryIO
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from fastcrc import crc16  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+# CRC_EXTRA of every message id of the dialect, as the byte appended to the CRC'd bytes
+_CRC_EXTRA: dict[int, bytes] = {mid: bytes((cls.crc_extra,))
+                                for mid, cls in mavlink.mavlink_map.items()}
 
 __all__ = ["mavlink", "Encoder", "Parser", "TlogWriter"]
 
@@ -43,7 +48,9 @@ class Parser:
     ``unknown_ids`` (pymavlink would hand it on as an unchecked ``MAVLink_unknown``: its CRC
     cannot be checked without the id's CRC_EXTRA, so random bytes pass as such frames).
     :meth:`feed_datagram` is for links whose datagrams hold whole frames (UDP): a frame cut
-    short at the end of a datagram is bad, not the start of the next datagram.
+    short at the end of a datagram is bad, not the start of the next datagram. The CRC is
+    checked (fastcrc) before pymavlink's decode is tried, so garbage costs about a
+    microsecond per frame start rather than a failed decode.
     """
 
     MAX_BUFFER = 1 << 20
@@ -68,40 +75,47 @@ class Parser:
         i, n = 0, len(buf)
         in_garbage = False
         decode = self.mav.decode
-        known = mavlink.mavlink_map
+        extras = _CRC_EXTRA
+        crc = crc16.mcrf4xx
         while i < n:
             b = buf[i]
             if b == 0xFD:
-                if n - i < 3:
+                if n - i < 10:
                     break
                 total = 12 + buf[i + 1] + (13 if buf[i + 2] & 1 else 0)
-                if n - i >= 10 and (buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16) not in known:
-                    self.unknown_ids += 1
-                    if not in_garbage:
-                        self.bad_packets += 1
-                        in_garbage = True
-                    i += 1
-                    continue
+                extra = extras.get(buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16)
+                end = i + 10 + buf[i + 1]
             elif b == 0xFE:
-                if n - i < 2:
+                if n - i < 6:
                     break
                 total = 8 + buf[i + 1]
-                if n - i >= 6 and buf[i + 5] not in known:
-                    self.unknown_ids += 1
-                    if not in_garbage:
-                        self.bad_packets += 1
-                        in_garbage = True
-                    i += 1
-                    continue
+                extra = extras.get(buf[i + 5])
+                end = i + 6 + buf[i + 1]
             else:
                 if not in_garbage:
                     self.bad_packets += 1
                     in_garbage = True
-                self.garbage_bytes += 1
+                j = buf.find(b"\xfd", i + 1)  # skip to the next frame start at C speed
+                k = buf.find(b"\xfe", i + 1, j if j >= 0 else n)
+                j = k if k >= 0 else (j if j >= 0 else n)
+                self.garbage_bytes += j - i
+                i = j
+                continue
+            if extra is None:
+                self.unknown_ids += 1
+                if not in_garbage:
+                    self.bad_packets += 1
+                    in_garbage = True
                 i += 1
                 continue
             if n - i < total:
                 break
+            if crc(buf[i + 1:end] + extra) != buf[end] | buf[end + 1] << 8:
+                if not in_garbage:
+                    self.bad_packets += 1
+                    in_garbage = True
+                i += 1
+                continue
             try:
                 out.append(decode(bytearray(buf[i:i + total])))
                 i += total

@@ -219,13 +219,19 @@ def read_param_file(path: str | Path) -> dict[str, Any]:
     """Read a parameter file's raw JSON object (not yet validated)."""
     p = Path(path)
     try:
-        data = json.loads(p.read_text())
+        data = json.loads(p.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ParamError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ParamError(f"{p}: not UTF-8 text (a JSON file is expected)") from None
     except json.JSONDecodeError as exc:
         raise ParamError(f"{p}: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
     if not isinstance(data, dict):
         raise ParamError(f"{p}: <root>: a parameter file is a JSON object of NAME: value")
+    for name, v in data.items():
+        # json reads NaN, Infinity and 1e400 (inf); NaN passes any minimum and maximum
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ParamError(f"{p}: {name}: {v} is not a finite number")
     return data
 
 

@@ -180,6 +180,7 @@ class CompanionCore:
         # flight must not take the flight's pressure and acceleration for the ground's)
         self.known_disarmed = False
         self.accel_bias_up_mps2 = 0.0
+        self.inputs_rejected = 0  # autopilot inputs refused as not finite (bad input)
         self._rest_n = 0
         self.ground_alt_m = 0.0
         self._ground_n = 0
@@ -216,6 +217,10 @@ class CompanionCore:
         if q is None:
             return
         a_up = vertical_accel_up_mps2(q, accel_frd_mps2)  # type: ignore[arg-type]
+        if not (math.isfinite(a_up) and abs(a_up) < 1e4):
+            # a NaN or absurd sample would stop the EKF (predict raises): found by fuzzing
+            self.inputs_rejected += 1
+            return
         if self.known_disarmed:
             # At rest on the ground the vertical acceleration is zero: what the IMU reads is
             # its bias, which the EKF (paper eq. 3) does not model and would integrate.
@@ -224,7 +229,11 @@ class CompanionCore:
         self._pending.append((time_usec, 0, a_up - self.accel_bias_up_mps2))
 
     def on_attitude(self, time_usec: int, q_wxyz: tuple[float, float, float, float]) -> None:
-        """ATTITUDE_QUATERNION, body to NED [w, x, y, z]."""
+        """ATTITUDE_QUATERNION, body to NED [w, x, y, z]; not a unit quaternion: refused."""
+        if not (all(math.isfinite(c) for c in q_wxyz)
+                and abs(math.sqrt(sum(c * c for c in q_wxyz)) - 1.0) < 0.05):
+            self.inputs_rejected += 1
+            return
         self._att.add(time_usec, q_wxyz)
 
     def on_pressure(self, time_usec: int, pressure_hpa: float) -> None:
@@ -240,7 +249,11 @@ class CompanionCore:
         self._pending.append((time_usec, 1, alt))
 
     def on_local_position(self, time_usec: int, pos_ned_m: Vec3, vel_ned_mps: Vec3) -> None:
-        """LOCAL_POSITION_NED: the autopilot's estimate (the new map's origin, the height)."""
+        """LOCAL_POSITION_NED: the autopilot's estimate (the new map's origin, the height);
+        a non-finite position is refused."""
+        if not all(math.isfinite(c) and abs(c) < 1e5 for c in pos_ned_m):
+            self.inputs_rejected += 1
+            return
         self._local.add(time_usec, (pos_ned_m, vel_ned_mps))
 
     def on_heartbeat(self, armed: bool, custom_mode: int) -> None:

@@ -202,7 +202,9 @@ class CompanionDaemon:
                                      multicast_scouting=a.zenoh_scouting,
                                      config_file=a.zenoh_config)
             self.session = zenoh.open(fcfg)
-            self.frames = ZenohFrameSource(self.session, f"sim/camera/{a.camera_key}/frame")
+            cam = self.core.tracker.camera
+            self.frames = ZenohFrameSource(self.session, f"sim/camera/{a.camera_key}/frame",
+                                           shape=(cam.height, cam.width))
         elif a.camera.startswith("video:"):
             self.frames = VideoCaptureSource(
                 a.camera[len("video:"):],

@@ -122,17 +122,24 @@ class _Queue:
 
 
 class ZenohFrameSource:
-    """Frames from a Zenoh key (see the module docstring); ``session`` is a zenoh.Session."""
+    """Frames from a Zenoh key (see the module docstring); ``session`` is a zenoh.Session.
+    ``shape`` (H, W): frames of another size are malformed too (the tracker refuses them,
+    and a ValueError from it would stop the companion: found by fuzzing)."""
 
-    def __init__(self, session: Any, key: str, maxlen: int = 8) -> None:
+    def __init__(self, session: Any, key: str, maxlen: int = 8,
+                 shape: tuple[int, int] | None = None) -> None:
         self.q = _Queue(maxlen)
         self.malformed = 0
+        self.shape = shape
         self._sub = session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
         try:
             f = decode_frame(bytes(sample.payload.to_bytes()))
         except ValueError:
+            self.malformed += 1
+            return
+        if self.shape is not None and f.image.shape != self.shape:
             self.malformed += 1
             return
         self.q.put(Frame(f.time_usec, f.image.copy()))

@@ -10,6 +10,7 @@ JSON path) and the rule that failed, e.g.::
 from __future__ import annotations
 
 import json
+import math
 from functools import cache
 from importlib import resources
 from pathlib import Path
@@ -52,16 +53,43 @@ def validate(data: Any, schema_name: str, source: str) -> None:
 
 
 def read_json(path: str | Path) -> Any:
-    """Read a JSON file, turning I/O and syntax errors into :class:`ConfigError`."""
+    """Read a JSON file, turning I/O and syntax errors into :class:`ConfigError` (also
+    NaN and infinities, which Python's json reads but no schema bound refuses)."""
     p = Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not UTF-8 text (a JSON file is expected)") from None
     try:
-        return json.loads(text)
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{p}: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    where = _non_finite_path(data)
+    if where is not None:
+        raise ConfigError(f"{p}: {where}: not a finite number")
+    return data
+
+
+def _non_finite_path(obj: Any, path: str = "") -> str | None:
+    """Where ``obj`` (parsed JSON) holds NaN or an infinity (Python's json reads the
+    non-JSON tokens NaN and Infinity, and 1e400 as inf), or None."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return path or "<root>"
+    if isinstance(obj, dict):
+        items: Any = obj.items()
+    elif isinstance(obj, list):
+        items = ((f"[{i}]", v) for i, v in enumerate(obj))
+    else:
+        return None
+    for k, v in items:
+        key = str(k)
+        sub = _non_finite_path(v, path + key if key.startswith("[") else
+                               (f"{path}.{key}" if path else key))
+        if sub is not None:
+            return sub
+    return None
 
 
 def load_validated(path: str | Path, schema_name: str) -> Any:

@@ -322,9 +322,12 @@ class SimDaemon:
         sock = self.hil
         spins = 0
         deadline = 0.0
+        quiet = 0  # 5 ms waits in a row with nothing received
         while True:
             try:
-                data = sock.recv(65536)
+                data: bytes | None = sock.recv(65536)
+                if not data:
+                    raise SimError("autopilot closed the simulator link")
             except BlockingIOError:
                 spins += 1
                 os.sched_yield()  # let a process waiting for this core (the autopilot) run
@@ -335,12 +338,19 @@ class SimDaemon:
                         raise SimError(
                             f"autopilot did not answer HIL_SENSOR within "
                             f"{self.answer_timeout_s:.0f} s") from None
-                    select.select([sock], [], [], 0.005)
-                continue
-            if not data:
-                raise SimError("autopilot closed the simulator link")
+                    quiet = 0 if select.select([sock], [], [], 0.005)[0] else quiet + 1
+                    if quiet >= 4 and not self.parser.at_frame_start:
+                        # Bad input (issue 8): a corrupt header that claims a long frame
+                        # would hold the answer behind it until the timeout (the autopilot
+                        # sends nothing more before the next sample). After 20 ms of
+                        # silence the partial frame is bad: drop it, look for the answer.
+                        data = None
+                    else:
+                        continue
+                else:
+                    continue
             last = None
-            for m in self.parser.feed(data):
+            for m in self.parser.feed(data) if data is not None else self.parser.flush_partial():
                 if m.get_msgId() == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                     last = m
             if last is not None:

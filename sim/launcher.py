@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from sim.airframe import autopilot_params, load_airframe
-from sim.config import ConfigError
+from sim.config import ConfigError, read_json
 from sim.experiments import add_experiments_parser, run_experiments
 from sim.mav import Encoder, Parser, mavlink
 from sim.report import build_report
@@ -438,6 +438,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         sc = load_scenario(args.scenario).with_overrides(seed=args.seed, airframe=args.airframe)
         af = load_airframe(sc.airframe)
+        if args.extra_params:
+            # read here too, so that a file that is not JSON (or holds NaN) is one error line
+            # now, not the autopilot's failure once the stack is up (it checks the names)
+            if not isinstance(read_json(args.extra_params), dict):
+                raise ConfigError(f"{args.extra_params}: <root>: a parameter file is a JSON "
+                                  "object of NAME: value")
     except ConfigError as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return 2

@@ -149,6 +149,9 @@ class CameraModel:
         if errors:
             more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
             raise CalibrationError(f"{source}: {_schema_message(errors[0])}{more}")
+        for key, v in data.items():  # NaN passes the schema's bounds; json reads NaN, inf
+            if isinstance(v, float) and not math.isfinite(v):
+                raise CalibrationError(f"{source}: {key}: {v} is not a finite number")
         return CameraModel(
             width=int(data["width"]),
             height=int(data["height"]),
@@ -167,9 +170,11 @@ class CameraModel:
         """Read and validate a calibration JSON file (raises :class:`CalibrationError`)."""
         p = Path(path)
         try:
-            text = p.read_text()
+            text = p.read_text(encoding="utf-8")
         except OSError as exc:
             raise CalibrationError(f"{p}: cannot read: {exc.strerror or exc}") from None
+        except UnicodeDecodeError:
+            raise CalibrationError(f"{p}: not UTF-8 text (a JSON file is expected)") from None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:

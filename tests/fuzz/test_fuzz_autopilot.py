@@ -1,0 +1,192 @@
+"""Fuzzing the autopilot's UDP links (onboard 14580 and GCS 18570 in SITL).
+
+Inputs: random bytes, truncated, oversized and concatenated datagrams, valid frames with a
+wrong CRC, a wrong length, an unknown message id, a flipped signed flag, and valid messages
+of every type with NaN, infinite and extreme fields (SET_POSITION_TARGET_LOCAL_NED,
+MISSION_ITEM_INT, PARAM_SET, VISION_POSITION_ESTIMATE, COMMAND_LONG first). Each must be
+dropped or refused and counted, with the invariants of :meth:`Autopilot.check` kept; after
+the bursts the real, threaded daemon still arms and takes off.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from autopilot_shim.mav import mavlink
+from tests.fuzz.conftest import fuzz_settings
+from tests.fuzz.harness import Autopilot
+from tests.fuzz.strategies import BREAKS, FOCUS, break_frame, datagrams, messages, pack
+from tests.security.rig import Rig
+
+M = mavlink
+KEY = bytes(range(32))
+FENCE = {"GF_MAX_HOR_DIST": 50.0, "GF_MAX_VER_DIST": 20.0}
+
+
+@pytest.fixture(scope="module")
+def ap():
+    a = Autopilot(FENCE)
+    a.tick(5)
+    yield a
+    a.close()
+
+
+@pytest.fixture(scope="module")
+def signed_ap():
+    a = Autopilot(FENCE, signing_key=KEY)
+    a.tick(5)
+    yield a
+    a.close()
+
+
+def _bad_counts(a: Autopilot) -> int:
+    return sum(ln.parser.bad_packets + ln.oversized + ln.refused for ln in a.d.links)
+
+
+@given(data=st.lists(datagrams(), min_size=1, max_size=4), seed=st.integers(0, 2**32),
+       link=st.sampled_from(["gcs", "onboard"]))
+@fuzz_settings(150)
+def test_random_and_broken_datagrams_are_dropped_and_counted(ap, fuzz_record, data, seed,
+                                                            link):
+    rng = random.Random(seed)  # plus plain random datagrams, cheap to make many of
+    data = data + [rng.randbytes(rng.randint(0, 1500)) for _ in range(8)]
+    before = _bad_counts(ap)
+    for d in data:
+        ap.send(link, d)
+    ap.drain()
+    ap.check()
+    fuzz_record(f"autopilot udp {link}: datagrams", len(data))
+    assert _bad_counts(ap) > before
+
+
+@given(msg=messages(), seed=st.integers(0, 2**32), link=st.sampled_from(["gcs", "onboard"]))
+@fuzz_settings(150)
+def test_a_broken_frame_never_costs_the_good_frame_after_it(ap, fuzz_record, msg, seed, link):
+    """Each way of breaking a frame (truncated, bad CRC, wrong length, unknown id, ...):
+    the frame is dropped, and a valid TIMESYNC right after it in the same datagram is still
+    answered."""
+    rng = random.Random(seed)
+    frame = pack(msg)
+    sent = {}
+    ap.drain()
+    ap.sent.clear()
+    for how in BREAKS:
+        ts1 = 1_000_000 + ap.inputs
+        good = pack(M.MAVLink_timesync_message(0, ts1))
+        broken = break_frame(frame, how, rng)
+        if not (broken + good).startswith(frame):
+            # (a frame cut by one byte that the good frame's magic byte completes is a
+            # whole frame again, which takes that byte: found by this test, not a bug)
+            sent[ts1] = how
+        ap.send(link, broken + good)
+    ap.drain()
+    ap.check()
+    fuzz_record(f"autopilot udp {link}: broken frames", len(BREAKS))
+    answered = {int(m.ts1) for m in ap.sent if m.get_type() == "TIMESYNC" and m.tc1 != 0}
+    missing = {how for ts1, how in sent.items() if ts1 not in answered}
+    assert not missing, (missing, frame.hex())
+
+
+@given(msgs=st.lists(messages(), min_size=1, max_size=8), link=st.sampled_from(["gcs",
+                                                                                 "onboard"]))
+@fuzz_settings(300)
+def test_valid_messages_with_hostile_fields_keep_the_vehicle_sane(ap, fuzz_record, msgs,
+                                                                   link):
+    for m in msgs:
+        ap.send(link, pack(m, sysid=1 if link == "onboard" else 255,
+                           compid=197 if link == "onboard" else 190))
+    ap.drain()
+    ap.tick()
+    ap.check()
+    by_type: dict[str, int] = {}
+    for m in msgs:
+        if type(m) in FOCUS[:11]:
+            by_type[m.get_type()] = by_type.get(m.get_type(), 0) + 1
+    fuzz_record(f"autopilot udp {link}: messages", len(msgs), **by_type)
+
+
+@given(msgs=st.lists(messages(FOCUS), min_size=1, max_size=8), wrong_key=st.booleans())
+@fuzz_settings(150)
+def test_a_signed_gcs_link_acts_on_nothing_unsigned_or_wrongly_signed(signed_ap, fuzz_record,
+                                                                       msgs, wrong_key):
+    a = signed_ap
+    gcs = a.d.links[1]
+    before = (gcs.received, gcs.refused)
+    for m in msgs:
+        mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        if wrong_key:
+            mav.signing.secret_key = bytes(32)
+            mav.signing.sign_outgoing = True
+            mav.signing.timestamp = 10**12
+        a.send("gcs", bytes(m.pack(mav)))
+    a.drain()
+    a.check()
+    fuzz_record("autopilot udp gcs signed: unsigned/wrong key", len(msgs))
+    assert gcs.received == before[0]
+    assert gcs.refused == before[1] + len(msgs)
+    assert a.d.core.params["MPC_XY_P"] == pytest.approx(6.0)
+
+
+def test_the_worst_datagram_costs_a_bounded_parse_time(ap, fuzz_record):
+    """Frame starts with a known id at every byte make the parser try a decode per byte; the
+    datagram size cap and the per-poll byte budget bound what a flood costs a tick."""
+    worst = (b"\xfd\x00\x00\x00\x00\x01\x01\x00\x00\x00" * 410)[:4096]
+    ap.tick()
+    t0 = time.perf_counter()
+    for _ in range(40):
+        ap.send("gcs", worst)
+        ap.send("onboard", worst)
+    flood_s = []
+    for _ in range(50):
+        t = time.perf_counter()
+        ap.tick()
+        flood_s.append(time.perf_counter() - t)
+    fuzz_record("autopilot udp: worst-case flood", 80, worst_tick_ms=round(
+        1e3 * max(flood_s), 2))
+    # ~8 ms per tick on a quiet machine (2 x 4 KB of frame starts); the bound is loose
+    # for a loaded CI machine, and far below the 65 KB x 32 datagrams a poll once took
+    assert max(flood_s) < 0.5, max(flood_s)
+    assert time.perf_counter() - t0 < 5.0
+    ap.check()
+
+
+# -- the real daemon, threaded and in lockstep ---------------------------------------------
+@pytest.fixture(scope="module")
+def rig():
+    r = Rig(FENCE)
+    yield r
+    r.close()
+
+
+@given(data=st.lists(st.one_of(datagrams(), messages().map(pack)), min_size=1, max_size=6),
+       link=st.sampled_from(["gcs", "onboard"]))
+@fuzz_settings(150)
+def test_burst_on_the_lockstep_daemon(rig, fuzz_record, data, link):
+    peer = rig.gcs if link == "gcs" else rig.companion
+    for d in data:
+        peer.send_raw(d)
+    rig.step()
+    fuzz_record(f"autopilot lockstep {link}: burst", len(data))
+    assert rig.alive()
+
+
+def test_after_the_bursts_the_vehicle_still_arms_and_takes_off(rig):
+    """Runs after the burst test in this module: the same daemon flies."""
+    assert rig.alive()
+    # put back what a hostile but valid input may legally have changed
+    for name, value in (("MAV_SYS_ID", 1), ("ATT_W_ALIGN", 4.0), ("MPC_THR_MAX", 0.95)):
+        rig.gcs.send(M.MAVLink_param_set_message(1, 1, name.encode(), value,
+                                                 M.MAV_PARAM_TYPE_REAL32))
+    rig.gcs.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0,
+                                                21196, 0, 0, 0, 0, 0))
+    rig.step(50)
+    rig.fly()
+    assert rig.d.core.commander.armed and not rig.d.core.commander.landed
+    assert not any(math.isnan(v) for v in rig.d.core.commander.pos_cmd_ned_m)
+    assert rig.alive()
