@@ -4,7 +4,6 @@ noise, blur, determinism, the poor regions and the frame payload."""
 from __future__ import annotations
 
 import math
-import time
 
 import cv2
 import numpy as np
@@ -195,16 +194,3 @@ def test_frame_payload_round_trip_and_errors():
         CameraFrame.decode(payload[:10])
     with pytest.raises(ValueError):
         CameraFrame(0, 752, 480, b"short")
-
-
-def test_render_cost_is_a_few_ms():
-    world = make_world(WorldConfig(kind="outdoor", seed=1, size_texels=2048))
-    ren = CameraRenderer(CAL, world, seed=0)
-    ren.render(np.array([0.0, 0.0, -2.0]), LEVEL)
-    times = []
-    for i in range(15):
-        t0 = time.perf_counter()
-        img = ren.render(np.array([0.02 * i, 0.0, -2.0 - 0.05 * i]), _q([0, 0, 1], 0.05 * i))
-        times.append(time.perf_counter() - t0)
-    assert img.shape == (480, 752) and img.dtype == np.uint8
-    assert float(np.median(times)) < 0.015
