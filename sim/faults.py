@@ -570,8 +570,9 @@ def load_flight(flight: Flight) -> None:
     if tz.exists():
         z = np.load(tz)
         d = z["data"]
-        flight.t, flight.pos, flight.vel = d[:, 0], d[:, 1:4], d[:, 4:7]
-        flight.q, flight.on_ground = d[:, 7:11], d[:, 11]
+        if d.ndim == 2 and len(d) > 1:  # a run that never started leaves no samples
+            flight.t, flight.pos, flight.vel = d[:, 0], d[:, 1:4], d[:, 4:7]
+            flight.q, flight.on_ground = d[:, 7:11], d[:, 11]
     tlog = out / "flight.tlog"
     if tlog.exists():
         from gcs_cli.tlog import read_tlog
@@ -730,8 +731,11 @@ def case_vision_dropout(duration_s: float, short: bool) -> FaultCase:
     then level on the baro height; past COM_POS_LAND_T land; re-converge when it returns."""
     t0 = 3.0
     long_ = duration_s > 5.0
-    pos_land_t = 5.0
-    params = {"COM_POS_LAND_T": pos_land_t} if long_ else {}
+    # The timing is the case's own (not the autopilot's defaults, which move): the short
+    # dropout is dead-reckoned throughout (PX4's 5 s EKF2_NOAID_TOUT); the long one goes
+    # through every stage within its 10 s (2 s dead reckoning, level, land 5 s after loss).
+    timeout, dr, pos_land_t = 0.5, (2.0 if long_ else 5.0), 5.0
+    params = {"OBS_TIMEOUT": timeout, "OBS_DR_TOUT": dr, "COM_POS_LAND_T": pos_land_t}
     after = 8.0 if short else 20.0
     actions: tuple[Action, ...] = ()
     resume = t0 + duration_s + 4.0  # the vehicle landed and disarmed: fly again
@@ -744,8 +748,6 @@ def case_vision_dropout(duration_s: float, short: bool) -> FaultCase:
 
     def check(f: Flight) -> list[Check]:
         ts, te = f.hover_t(t0), f.hover_t(t0 + duration_s)
-        timeout = 0.5  # OBS_TIMEOUT (default)
-        dr = 2.0  # OBS_DR_TOUT (default)
         c = [at_most("autopilot says position lost (STATUSTEXT) after the dropout [s]",
                      f.first_text(r"^Position lost", after_s=ts) - ts, timeout + 0.2),
              at_most("vision taken in during the dropout", f.vision_received(ts + 0.1, te), 0)]
@@ -787,8 +789,9 @@ def case_vision_dropout(duration_s: float, short: bool) -> FaultCase:
                          _reconverge_s(f, te, 0.05), 2.0))
         return c
 
-    exp = ("the observer coasts and the autopilot says so (STATUSTEXT); x/y on IMU dead "
-           "reckoning for OBS_DR_TOUT (2 s), then level on the baro height; "
+    exp = (f"the observer coasts after OBS_TIMEOUT ({timeout:g} s) and the autopilot says so "
+           f"(STATUSTEXT); x/y on IMU dead reckoning for OBS_DR_TOUT ({dr:g} s)"
+           + (", then level on the baro height; " if long_ else " (the whole gap); ")
            + (f"past COM_POS_LAND_T ({pos_land_t:g} s) it lands softly and disarms; vision "
               f"back: the estimate re-converges and the vehicle flies again (arm, take-off)"
               if long_ else "no landing; vision back: position regained, the estimate "
@@ -1388,7 +1391,9 @@ def run_soak(out: Path, duration_s: float = 1800.0, settle_min: float = 5.0) -> 
         lost = float(np.sum((tr >= f.sc.hover_start_s) & (rec["vs_qual"] >= 2)) * 0.1)
         checks.append(Check("tracking lost [s of flight]", lost, "reported", True))
     reached = [s for _, s, comp in f.reached if comp == MAV_COMP_ID_VIO]
-    checks.append(at_least("waypoints reached", float(len(reached)), 100.0))
+    # a 1.5 m leg at 0.5 m/s and a 1 s hold: a waypoint every ~5 s while the mission flies
+    checks.append(at_least("waypoints reached (one per 10 s of flight at least)",
+                           float(len(reached)), (t_end - f.sc.hover_start_s) / 10.0))
     checks += common_checks(f)
     res = CaseResult(case, tuple(checks), float(f.t[-1]) if f.t.size else 0.0,
                      float(f.report.get("wall_time_s", 0.0)))
