@@ -1083,10 +1083,11 @@ def case_vslam_reset_leg(short: bool) -> FaultCase:
         c.append(at_most("re-initialised after the reset [s]", t_ok - tr, 8.0))
         back = float(f.vpe_t[f.vpe_t > tr + 0.2].min()) if np.any(f.vpe_t > tr + 0.2) \
             else math.nan
-        # the estimate coasted on the IMU while the map was rebuilt: it jumps back by what
+        # the estimate dead-reckoned on the IMU while the map was rebuilt (OBS_DR_TOUT 5 s:
+        # 7 cm; with the former 2 s and level flight after it, 0.8 m): it jumps back by what
         # it drifted since the new map's first keyframe
-        c.append(at_most("autopilot position jump when vision returned (coasted on the IMU "
-                         "meanwhile) [m]", _position_jump(f, back - 0.5, back + 3.0), 1.0))
+        c.append(at_most("autopilot position jump when vision returned (dead-reckoned "
+                         "meanwhile) [m]", _position_jump(f, back - 0.5, back + 3.0), 0.25))
         c.append(at_most("estimate re-converged: spread of estimate - truth, 1..5 s after "
                          "vision returned [m]", _offset_spread(f, back + 1.0, back + 5.0), 0.05))
         xy, _ = _hold_excursion(f, tr, back + 2.0, tr)
