@@ -7,23 +7,33 @@ one over half a second, as this machine is shared) and OpenCV on one thread:
 * the tracker runs with its mapping thread (keyframe insertion and local bundle adjustment
   run concurrently on the same core); frames are fed at the camera rate (20 Hz) so the
   mapper works in the gaps, as in flight; the time of every ``Tracker.process`` call is
-  recorded;
+  recorded as CPU time of the tracking thread (``time.thread_time``: other processes on a
+  shared machine and the mapper thread do not count) and as wall time; after the
+  initialisation the interpreter's heap is frozen (``gc.freeze``) so that no collection
+  walks the map built so far;
 * the baseline is plain OpenCV visual odometry on the same frames, from the same initial
   map: ``calcOpticalFlowPyrLK`` frame to frame, ``solvePnPRansac`` per frame, new corners
   (``goodFeaturesToTrack``) triangulated with ``triangulatePoints`` once they have 3 degrees
   of parallax, 300 features.
 
-Figures: median and p99 milliseconds per frame of both, the ratios tracker / baseline, the
-tracker's p99 / median, its frame rate at the median time, and the ATE (Umeyama similarity
-alignment) of both as a fraction of the distance flown. ``python -m bench.bench_tracker``
+Figures: median and p99 milliseconds (CPU time) per frame of both, the ratios tracker /
+baseline, the tracker's p99 / median, its frame rate at the median time, its wall-time
+median and p99, and the ATE (Umeyama similarity alignment) of both as a fraction of the
+distance flown. What makes the slow frames: the share of frames in which the tracking
+thread was preempted (involuntary context switches, Linux ``RUSAGE_THREAD``) and the p99 /
+median of the frames that were not (a preemption costs CPU time too: caches refill), and
+the garbage collections run by the tracking thread. ``python -m bench.bench_tracker``
 prints them.
 """
 
 from __future__ import annotations
 
+import gc
 import math
 import os
+import resource
 import statistics
+import threading
 import time
 
 import cv2
@@ -75,6 +85,12 @@ def _idlest_cpu(cpus: set[int], sample_s: float = 0.5) -> int:
 
 def _p99(x: list[float]) -> float:
     return float(np.percentile(np.asarray(x), 99))
+
+
+def _involuntary_switches() -> int:
+    """Involuntary context switches of the calling thread so far (0 where unsupported)."""
+    who = getattr(resource, "RUSAGE_THREAD", None)
+    return int(resource.getrusage(who).ru_nivcsw) if who is not None else 0
 
 
 class _OpenCvVo:
@@ -174,8 +190,9 @@ class _OpenCvVo:
                 self.cand_pose0 += [self.pose] * len(c)
 
 
-def run(duration_scale: float = 1.0) -> dict[str, float]:
-    """Measure and return the figures (see the module docstring)."""
+def run(duration_scale: float = 1.0, freeze_gc: bool = True) -> dict[str, float]:
+    """Measure and return the figures (see the module docstring); ``freeze_gc=False`` leaves
+    the collector as it is (for comparison)."""
     cam = CameraModel.load(default_calibration_path())
     world = make_world(WorldConfig(kind="outdoor", seed=11))
     ren = CameraRenderer(cam, world, seed=12)
@@ -189,19 +206,38 @@ def run(duration_scale: float = 1.0) -> dict[str, float]:
     cpu = _idlest_cpu(affinity)
     os.sched_setaffinity(0, {cpu})  # this thread, and the mapper it starts
     cv2.setNumThreads(1)
+    # garbage collections started by this (the tracking) thread inside Tracker.process
+    main_thread = threading.get_ident()
+    tracking = [False]
+    gc_runs = [0]
+
+    def count_gc(phase: str, info: dict[str, int]) -> None:
+        if phase == "start" and tracking[0] and threading.get_ident() == main_thread:
+            gc_runs[0] += 1
+
+    gc.callbacks.append(count_gc)
     try:
         tracker = Tracker(cam, threaded_mapper=True)
         times: list[float] = []
+        wall: list[float] = []
+        switched: list[bool] = []
         est, gt = [], []
         init_state = None
         t_next = time.perf_counter()
         tracker.start_initialisation()
         for i, (s, img) in enumerate(zip(samples, frames, strict=True)):
+            n0 = _involuntary_switches()
+            tracking[0] = init_state is not None
             t0 = time.perf_counter()
+            c0 = time.thread_time()
             r = tracker.process(img, s.time_usec)
+            dc = time.thread_time() - c0
             dt = time.perf_counter() - t0
+            tracking[0] = False
             if init_state is not None:
-                times.append(dt)
+                times.append(dc)
+                wall.append(dt)
+                switched.append(_involuntary_switches() > n0)
             if init_state is None and s.time_usec >= FINISH_INIT_S * 1e6:
                 res = tracker.finish_initialisation()
                 if not res.success:
@@ -209,6 +245,9 @@ def run(duration_scale: float = 1.0) -> dict[str, float]:
                 tp = tracker.tracked()
                 assert tracker.pose_cam_map is not None
                 init_state = (i, tracker.pose_cam_map, tp.positions_map, tp.pixels)
+                if freeze_gc:
+                    gc.collect()
+                    gc.freeze()
             if r.quality is not TrackingQuality.LOST and init_state is not None:
                 est.append(r.position_map)
                 gt.append(truth[i])
@@ -224,13 +263,15 @@ def run(duration_scale: float = 1.0) -> dict[str, float]:
         base_times: list[float] = []
         best, bgt = [], []
         for i in range(i0 + 1, len(frames)):
-            t0 = time.perf_counter()
+            c0 = time.thread_time()
             p = vo.process(frames[i])
-            base_times.append(time.perf_counter() - t0)
+            base_times.append(time.thread_time() - c0)
             if p is not None:
                 best.append(p.centre)
                 bgt.append(truth[i])
     finally:
+        gc.callbacks.remove(count_gc)
+        gc.unfreeze()
         os.sched_setaffinity(0, affinity)
         cv2.setNumThreads(threads)
 
@@ -243,11 +284,18 @@ def run(duration_scale: float = 1.0) -> dict[str, float]:
     b_med = statistics.median(base_times) * 1e3
     b_p99 = _p99(base_times) * 1e3
     n_after = len(samples) - i0 - 1
+    quiet = [t for t, sw in zip(times, switched, strict=True) if not sw]
+    quiet_ratio = _p99(quiet) / statistics.median(quiet) if len(quiet) >= 20 else math.nan
     return {
         "tracker_median_ms": med,
         "tracker_p99_ms": p99,
         "tracker_p99_over_median": p99 / med,
         "tracker_fps_at_median": 1e3 / med,
+        "tracker_wall_median_ms": statistics.median(wall) * 1e3,
+        "tracker_wall_p99_ms": _p99(wall) * 1e3,
+        "tracker_preempted_fraction": float(np.mean(switched)),
+        "tracker_unpreempted_p99_over_median": quiet_ratio,
+        "tracker_gc_collections": float(gc_runs[0]),
         "baseline_median_ms": b_med,
         "baseline_p99_ms": b_p99,
         "median_ratio_to_baseline": med / b_med,

@@ -190,7 +190,7 @@ def ambiguity_radius_px(
     descriptors: np.ndarray,
     max_hamming: int = 48,
     min_separation_px: float = 6.0,
-    n_corners: int = 1500,
+    n_corners: int = 600,
     neighbourhood_px: float = 80.0,
 ) -> np.ndarray:
     """How far each point's nearest look-alike is, in the same image (self-similarity).
@@ -207,8 +207,8 @@ def ambiguity_radius_px(
 
     Returns (N,) pixels to the nearest look-alike, inf when there is none. On natural
     texture the nearest other descriptor is 55-85 bits away; on square paving (every joint
-    crossing alike) most are under 40: about 95 % of the points there come out finite, none
-    on the outdoor texture and a few percent on the indoor one.
+    crossing alike) most are under 40: 90-98 % of the points there come out finite, about
+    none on the outdoor texture and a few percent on the indoor one. About 10-20 ms.
     """
     px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     out = np.full(len(px), np.inf)

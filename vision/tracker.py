@@ -89,6 +89,7 @@ class TrackerConfig:
     poor_min_distinct: int = 10
     inlier_px: float = 2.5
     max_acquire_per_frame: int = 30
+    max_patches_per_frame: int = 24
     acquire_min_batch: int = 10
     acquire_keyframes: int = 6
     refresh_per_frame: int = 10
@@ -202,6 +203,10 @@ class Tracker:
         self._px = np.zeros((0, 2), np.float32)
         self._age = np.zeros(0, np.int64)
         self._pos = np.zeros((0, 3))
+        # per tracked point: look-alike distance in its source keyframe [px] (inf: none,
+        # NaN: unknown) and that keyframe's centre (map frame), for the ambiguity gate
+        self._amb = np.zeros(0)
+        self._src_c = np.zeros((0, 3))
         self._snap_version = -1
         self._frames_since_kf = 0
         self._init_ref: _InitRef | None = None
@@ -378,24 +383,33 @@ class Tracker:
         keep = idx >= 0
         self._ids, self._px, self._age = self._ids[keep], self._px[keep], self._age[keep]
         self._pos = snap.positions[idx[keep]].reshape(-1, 3)
+        self._amb, self._src_c = self._point_ambiguity(snap, idx[keep])
+
+    def _point_ambiguity(self, snap: MapSnapshot, idx: np.ndarray) -> tuple[np.ndarray,
+                                                                              np.ndarray]:
+        """Look-alike distances (K,) and source keyframe centres (K, 3) of snapshot points
+        ``idx`` (K,)."""
+        amb = snap.ambiguity_px[idx]
+        src = snap.source_kf[idx]
+        centres = np.zeros((len(idx), 3))
+        for k in np.unique(src).tolist():
+            kf = snap.keyframes.get(int(k))
+            if kf is not None:
+                centres[src == k] = kf.pose.centre
+        return amb, centres
 
     def _ambiguity_gate_px(self, snap: MapSnapshot, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
         """For the tracked points: the largest KLT correction [px] that cannot be a jump to a
         look-alike (``ambiguity_gate`` times the look-alike distance, scaled from the source
         keyframe to this view; inf for distinctive points), and which points are
-        distinctive."""
-        idx = np.fromiter((snap.index_of[int(i)] for i in self._ids), np.int64, len(self._ids))
-        amb = snap.ambiguity_px[idx]
-        distinct = snap.has_descriptor[idx] & np.isposinf(amb)
+        distinctive (a descriptor and no look-alike)."""
+        amb = self._amb
+        distinct = np.isposinf(amb)
+        gate = np.full(len(amb), np.inf)
         finite = np.flatnonzero(np.isfinite(amb))
-        gate = np.full(len(idx), np.inf)
         if len(finite):
-            src = snap.source_kf[idx[finite]]
-            centres = {int(k): snap.keyframes[int(k)].pose.centre for k in np.unique(src)
-                       if int(k) in snap.keyframes}
-            src_c = np.array([centres.get(int(k), pose.centre) for k in src]).reshape(-1, 3)
             x = self._pos[finite]
-            scale = (np.linalg.norm(x - src_c, axis=1)
+            scale = (np.linalg.norm(x - self._src_c[finite], axis=1)
                      / np.maximum(np.linalg.norm(x - pose.centre, axis=1), 1e-9))
             gate[finite] = self.config.ambiguity_gate * amb[finite] * scale
         return gate, distinct
@@ -453,6 +467,7 @@ class Tracker:
         self._pose = ref.pose
         self._ids, self._px = self._ids[inl], p1[inl].astype(np.float32)
         self._age, self._pos = self._age[inl] + 1, self._pos[inl]
+        self._amb, self._src_c = self._amb[inl], self._src_c[inl]
         self._acquire(image, snap)
         tm["acquire"] = time.perf_counter() - t0
         kf_req = False
@@ -472,6 +487,8 @@ class Tracker:
         self._px = np.zeros((0, 2), np.float32)
         self._age = np.zeros(0, np.int64)
         self._pos = np.zeros((0, 3))
+        self._amb = np.zeros(0)
+        self._src_c = np.zeros((0, 3))
         self._lost_frames = 0
         return self._result(time_usec, TrackingQuality.LOST, n_att, 0, None, t0)
 
@@ -551,8 +568,11 @@ class Tracker:
         is_new = np.zeros(len(sel), bool)
         is_new[: len(cand)] = True
         # new candidates: prefer grid cells with few tracks
+        old_u = np.flatnonzero(usable & ~is_new)
+        # bounded work per frame: re-anchored tracks and new points share one patch budget
+        room = min(need, cfg.max_acquire_per_frame, cfg.max_patches_per_frame - len(old_u))
         new_u = np.flatnonzero(usable & is_new)
-        if len(new_u) > 0 and need > 0:
+        if len(new_u) > 0 and room > 0:
             cw, ch = self.camera.width / cfg.grid_cols, self.camera.height / cfg.grid_rows
             occ = np.zeros(cfg.grid_cols * cfg.grid_rows, np.int64)
             if len(self._px):
@@ -573,12 +593,11 @@ class Tracker:
                 if cnt[c] < quota or len(taken) < need // 2:
                     taken.append(i)
                     cnt[c] += 1
-                if len(taken) >= min(need, cfg.max_acquire_per_frame):
+                if len(taken) >= room:
                     break
             new_u = np.array(taken, np.int64)
         else:
             new_u = np.zeros(0, np.int64)
-        old_u = np.flatnonzero(usable & ~is_new)
         use = np.concatenate([new_u, old_u])
         if len(use) == 0:
             return
@@ -616,6 +635,9 @@ class Tracker:
             self._px = np.concatenate([self._px, acc_px[new_mask]]).astype(np.float32)
             self._age = np.concatenate([self._age, np.zeros(len(si), np.int64)])
             self._pos = np.concatenate([self._pos, snap.positions[si]])
+            amb, src_c = self._point_ambiguity(snap, si)
+            self._amb = np.concatenate([self._amb, amb])
+            self._src_c = np.concatenate([self._src_c, src_c])
 
     # ------------------------------------------------------------------ keyframes
     def _want_keyframe(self, snap: MapSnapshot) -> bool:
