@@ -3,9 +3,9 @@ and written to ``out/fuzz_summary.json``.
 
 The example counts are sized for CI (the whole directory well under a minute);
 ``MONOFLIGHT_FUZZ_SCALE=N`` multiplies them for a longer local run. Hypothesis runs
-derandomized (the same inputs every run) unless ``MONOFLIGHT_FUZZ_SEED`` picks a seed,
-and without shrinking (a failure is reported as found, at once) unless
-``MONOFLIGHT_FUZZ_SHRINK=1``.
+derandomized (the same inputs every run) unless ``MONOFLIGHT_FUZZ_RANDOM=1`` (new inputs
+each run, for a longer local hunt), and without shrinking (a failure is reported as found,
+at once) unless ``MONOFLIGHT_FUZZ_SHRINK=1``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, Phase, settings
 
 SCALE = max(1, int(os.environ.get("MONOFLIGHT_FUZZ_SCALE", "1")))
-SEED = os.environ.get("MONOFLIGHT_FUZZ_SEED")
+RANDOM = os.environ.get("MONOFLIGHT_FUZZ_RANDOM", "") not in ("", "0")
 SHRINK = os.environ.get("MONOFLIGHT_FUZZ_SHRINK", "") not in ("", "0")
 SUMMARY_PATH = Path(__file__).resolve().parents[2] / "out" / "fuzz_summary.json"
 
@@ -33,10 +33,10 @@ def examples(n: int) -> int:
 
 def fuzz_settings(n: int) -> settings:
     """Hypothesis settings of a fuzz test: ``n`` (scaled) examples, no deadline, no example
-    database, derandomized unless a seed is given."""
+    database, derandomized unless MONOFLIGHT_FUZZ_RANDOM is set."""
     phases = [Phase.explicit, Phase.reuse, Phase.generate] + ([Phase.shrink] if SHRINK else [])
     return settings(max_examples=examples(n), deadline=None, database=None,
-                    derandomize=SEED is None, print_blob=True, phases=phases,
+                    derandomize=not RANDOM, print_blob=True, phases=phases,
                     # fuzz_record is meant to add up over the examples; the rigs are slow
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
                                            HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -78,6 +78,6 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
                           for k, v in sorted(row.items()) if k != "inputs")
         tr.write_line(f"{target:42s} {int(row['inputs']):7d}  {extra}")
     SUMMARY_PATH.parent.mkdir(parents=True, exist_ok=True)
-    SUMMARY_PATH.write_text(json.dumps({"scale": SCALE, "seed": SEED, "targets": _counts},
+    SUMMARY_PATH.write_text(json.dumps({"scale": SCALE, "random": RANDOM, "targets": _counts},
                                        indent=2, sort_keys=True) + "\n")
     tr.write_line(f"written to {SUMMARY_PATH}")

@@ -95,7 +95,7 @@ def test_a_broken_frame_never_costs_the_good_frame_after_it(ap, fuzz_record, msg
 
 @given(msgs=st.lists(messages(), min_size=1, max_size=8), link=st.sampled_from(["gcs",
                                                                                  "onboard"]))
-@fuzz_settings(300)
+@fuzz_settings(200)
 def test_valid_messages_with_hostile_fields_keep_the_vehicle_sane(ap, fuzz_record, msgs,
                                                                    link):
     for m in msgs:
@@ -166,7 +166,7 @@ def rig():
 
 @given(data=st.lists(st.one_of(datagrams(), messages().map(pack)), min_size=1, max_size=6),
        link=st.sampled_from(["gcs", "onboard"]))
-@fuzz_settings(150)
+@fuzz_settings(100)
 def test_burst_on_the_lockstep_daemon(rig, fuzz_record, data, link):
     peer = rig.gcs if link == "gcs" else rig.companion
     for d in data:

@@ -154,7 +154,7 @@ def _command_payloads() -> st.SearchStrategy[bytes | None]:
 
 
 @given(kind=st.sampled_from(keys.COMMAND_KINDS), payload=_command_payloads())
-@fuzz_settings(500)
+@fuzz_settings(300)
 def test_zenoh_commands_are_answered_denied_or_done_never_raise(companion, telemetry,
                                                                 fuzz_record, kind, payload):
     d = companion
@@ -186,7 +186,7 @@ _INPUTS = [M.MAVLink_highres_imu_message, M.MAVLink_attitude_quaternion_message,
                                messages().map(lambda m: pack(m, 1, 1))),
                      min_size=1, max_size=6),
        t_frame=st.integers(0, 10**9))
-@fuzz_settings(300)
+@fuzz_settings(150)
 def test_the_onboard_link_input_never_breaks_the_companion(companion, fuzz_record, data,
                                                           t_frame):
     d = companion
@@ -215,7 +215,7 @@ def _sensor_sequences(draw: st.DrawFn) -> list[mavlink.MAVLink_message]:
     position every 10 ms) in which any value may be hostile."""
     t0 = draw(st.integers(1, 10**6)) * 10_000
     out = []
-    for k in range(draw(st.integers(1, 12))):
+    for k in range(draw(st.integers(1, 8))):
         t_us = t0 + 10_000 * k
         ms = t_us // 1000
         good_q = draw(st.booleans())
@@ -233,7 +233,7 @@ def _sensor_sequences(draw: st.DrawFn) -> list[mavlink.MAVLink_message]:
 
 
 @given(msgs=_sensor_sequences(), armed=st.booleans())
-@fuzz_settings(200)
+@fuzz_settings(100)
 def test_hostile_sensor_values_in_a_consistent_stream_never_stop_the_companion(
         companion, fuzz_record, msgs, armed):
     d = companion

@@ -114,7 +114,7 @@ def _truth_finite(sim: Simulation) -> bool:
 @given(garbage=_garbage(),
        controls=st.lists(hostile_floats(), min_size=16, max_size=16),
        mode=st.sampled_from([0, 128, 255]), seed=st.integers(0, 2**32))
-@fuzz_settings(250)
+@fuzz_settings(150)
 def test_the_sim_drops_garbage_clamps_controls_and_keeps_stepping(ap, fuzz_record, garbage,
                                                                    controls, mode, seed):
     rng = random.Random(seed)

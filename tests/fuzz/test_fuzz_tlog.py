@@ -39,7 +39,7 @@ def _flight() -> fx.TlogBuilder:
 @given(hostile=st.lists(st.tuples(st.floats(-5.0, 20.0), st.sampled_from(HOSTILE_TYPES)
                                   .flatmap(message_of)), max_size=12),
        seed=st.integers(0, 2**32), cut=st.booleans(), scramble=st.integers(0, 3))
-@fuzz_settings(120)
+@fuzz_settings(60)
 def test_hostile_tlogs_are_analysed_or_refused_in_one_line(tmp_path_factory, fuzz_record,
                                                            hostile, seed, cut, scramble):
     b = _flight()

@@ -111,9 +111,11 @@ class Rig:
         return hit[0] if hit else None
 
     def vision(self, pos=(0.0, 0.0, 0.0)) -> None:
-        """One VISION_POSITION_ESTIMATE from the companion at the current sim time."""
+        """One VISION_POSITION_ESTIMATE from the companion, captured 2 ms ago (the daemon
+        answers a sample before it ticks it, so the last sample sent may not be its "now"
+        yet: a capture stamped then could be in its future, and refused)."""
         self.companion.send(M.MAVLink_vision_position_estimate_message(
-            self.t_usec, *pos, 0.0, 0.0, 0.0, [0.0] * 21, 0))
+            max(0, self.t_usec - 2000), *pos, 0.0, 0.0, 0.0, [0.0] * 21, 0))
 
     def fly(self, gcs: Peer | None = None) -> None:
         """Align, give a position, arm and take off (FakeSim does not move: the commander
