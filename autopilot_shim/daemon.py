@@ -277,8 +277,10 @@ class ShimDaemon:
                         # A message its handler cannot take is dropped, never the flight:
                         # counted and logged (each is a bug to fix, as fuzzing finds them).
                         self.handler_errors += 1
-                        log.warning("%s link: %s dropped: %s: %s", ln.name, m.get_type(),
-                                    type(exc).__name__, exc)
+                        if self.handler_errors <= 10 or self.handler_errors % 1000 == 0:
+                            log.warning("%s link: %s dropped (%d so far): %s: %s", ln.name,
+                                        m.get_type(), self.handler_errors,
+                                        type(exc).__name__, exc)
                 if authentic:  # only a sender of valid (and, if signing, signed) frames
                     ln.add_peer(addr)
         self.flush()

@@ -190,3 +190,24 @@ def test_after_the_bursts_the_vehicle_still_arms_and_takes_off(rig):
     assert rig.d.core.commander.armed and not rig.d.core.commander.landed
     assert not any(math.isnan(v) for v in rig.d.core.commander.pos_cmd_ned_m)
     assert rig.alive()
+
+
+def test_a_handler_that_raises_drops_its_message_not_the_autopilot():
+    """The last line of defence: a message whose handler raises (a bug the fuzzers have
+    not found yet) is dropped and counted, and the next message is handled."""
+    a = Autopilot()
+    try:
+        a.tick(2)
+
+        def broken(m, link):
+            raise ValueError("a handler bug")
+
+        a.d.command = broken  # type: ignore[method-assign]
+        a.send("gcs", pack(M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)))
+        a.send("gcs", pack(M.MAVLink_timesync_message(0, 4242)))
+        a.sent.clear()
+        a.tick()
+        assert a.d.handler_errors == 1
+        assert any(m.get_type() == "TIMESYNC" and m.ts1 == 4242 for m in a.sent)
+    finally:
+        a.close()
