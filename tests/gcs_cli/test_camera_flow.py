@@ -1,6 +1,6 @@
 """`gcs` alone flies a camera SITL with the real companion (`sitl up --vision camera`).
 
-GIVEN one `sitl up --vision camera --isolated --speed 1` for the module: the sim renders the
+GIVEN one `sitl up --vision camera --isolated --speed 0` for the module: the sim renders the
      downward camera, the autopilot flies, `python -m companion` tracks (free running);
      `gcs --connect udpin://127.0.0.1:<GCS port> --json ...` run in-process
 WHEN gcs tunes the flight (MPC_TILTMAX_AIR, MPC_ACC_HOR_MAX, MPC_XY_VEL_MAX,
@@ -191,11 +191,11 @@ class Flight:
 
 
 def start_up(out: Path, timeout_s: float = 120.0) -> tuple[subprocess.Popen[bytes], re.Match]:
-    """`sitl up --vision camera --isolated --speed 1`, once it printed its ports."""
+    """`sitl up --vision camera --isolated --speed 0`, once it printed its ports."""
     err = out / "sitl_up.err"
     with open(err, "wb") as f:
         proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--vision",
-                                 "camera", "--isolated", "--speed", "1", "--out", str(out)],
+                                 "camera", "--isolated", "--speed", "0", "--out", str(out)],
                                 stdout=subprocess.DEVNULL, stderr=f)
     deadline = time.monotonic() + timeout_s
     while True:
