@@ -1,7 +1,7 @@
 """`gcs` alone flies a camera SITL with the real companion (`sitl up --vision camera`).
 
 GIVEN one `sitl up --vision camera --isolated --speed 0` for the module: the sim renders the
-     downward camera, the autopilot flies, `python -m companion` tracks (free running);
+     downward camera, the autopilot flies, `python -m companion` tracks (in frame lockstep);
      `gcs --connect udpin://127.0.0.1:<GCS port> --json ...` run in-process
 WHEN gcs tunes the flight (MPC_TILTMAX_AIR, MPC_ACC_HOR_MAX, MPC_XY_VEL_MAX,
      RTL_RETURN_ALT), switches to ALTCTL, arms, takes off to 1.4 m on height alone, starts
