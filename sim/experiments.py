@@ -229,7 +229,9 @@ def classify(returncode: int | None, report: dict[str, Any] | None, stderr: str,
     if returncode != 0 or report is None:
         lines = [ln.strip() for ln in stderr.splitlines() if ln.strip()]
         err = next((i for i, ln in enumerate(lines) if ln.startswith("sitl: error:")), None)
-        why = " / ".join(lines[err:err + 4]) if err is not None else " / ".join(lines[-3:])
+        why = lines[err] if err is not None else " / ".join(lines[-3:])
+        if err is not None and lines[-1] != lines[err]:
+            why += f" ... {lines[-1]}"  # a child's traceback ends with its exception
         return "failed", f"sitl run exit {returncode}: {why[:400] or 'no output'}", ()
     notes: list[str] = []
     vs = report.get("vslam") or {}

@@ -102,6 +102,9 @@ REPORT_OK = {"crashed": False, "crash_reason": "", "stop_reason": "stopped by sc
     (None, None, "", True, "timeout", "no result within"),
     (1, None, "sitl: flying x\nsitl: error: VSLAM init refused by the companion (result 2)\n",
      False, "failed", "VSLAM init refused"),
+    (1, None, "sitl: error: sim exited with code 1:\n    Traceback (most recent call last):\n"
+     "    File \"sim/daemon.py\", line 504, in main\n    ValueError: camera below the ground\n",
+     False, "failed", "sim exited with code 1: ... ValueError: camera below the ground"),
     (0, {**REPORT_OK, "crashed": True, "crash_reason": "ground contact at t=45.47 s"}, "",
      False, "crashed", "ground contact at t=45.47 s"),
     (0, {**REPORT_OK, "scale": {**REPORT_OK["scale"], "initialised_at_s": math.nan}}, "",
