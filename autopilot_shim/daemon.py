@@ -437,10 +437,18 @@ class ShimDaemon:
             if self.core.commander.armed and name.startswith("CA_") and name in PARAMS:
                 got, why = srv.value(name), "Param refused: rotor geometry is fixed while armed"
             else:
+                old = self.core.params[name] if name in PARAMS else math.nan
                 got, why = srv.set(m.param_id, float(m.param_value), int(m.param_type))
+                if got is not None and not why:
+                    try:
+                        self.core.apply_params()
+                    except ValueError as exc:
+                        # in range, but not a vehicle that flies (fuzzing found a rotor
+                        # thrust that the mixer cannot use): refused, the old value kept
+                        self.core.params.set(name, old)
+                        self.core.apply_params()
+                        got, why = srv.value(name), f"Param refused: {exc}"[:50]
             if got is not None:
-                if not why:
-                    self.core.apply_params()
                 # PX4 answers every PARAM_SET on every link, with the old value if refused.
                 self._param_value(got, None)
             if why:
