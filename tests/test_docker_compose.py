@@ -59,12 +59,7 @@ def parse(service, monkeypatch):
     """The argparse namespace the service's real entry point makes of its command."""
     argv = SERVICES[service]["command"]
     modname, rest = entry_module(argv)
-    try:
-        mod = importlib.import_module(modname)
-    except ModuleNotFoundError as exc:
-        if modname.split(".")[0] == "companion":
-            pytest.skip(f"{modname} is not in this tree yet ({exc})")
-        raise
+    mod = importlib.import_module(modname)
     try:
         if hasattr(mod, "build_parser"):
             return mod.build_parser().parse_args(rest)

@@ -238,7 +238,7 @@ def _one_flight(fl, request):
         yield
         return
     if fl.broken:
-        pytest.skip(f"the flight broke in {fl.broken}")
+        pytest.fail(f"not flown: the shared flight broke earlier, in {fl.broken}")
     failed = request.session.testsfailed
     yield
     if request.session.testsfailed > failed:  # this step's call failed (reported by now)
@@ -492,8 +492,7 @@ def test_the_vslam_reset_kept_the_estimate_continuous(fl):
     """The reset's figures from the flight: the autopilot's LOCAL_POSITION_NED never
     stepped by 0.1 m between two samples (the new map continues the old frame)."""
     r = fl.notes.get("reset")
-    if r is None:
-        pytest.skip("the flight did not get to the VSLAM reset")
+    assert r is not None, "the flight did not get to the VSLAM reset"
     print(f"VSLAM reset: {r}")
     assert r["jump_m"] < 0.1, r
 
