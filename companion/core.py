@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.alignment import MapAlignment, rot_to_euler
+from companion.alignment import MapAlignment, quat_to_rot, rot_to_euler
 from companion.init_procedure import InitAction, InitParams, InitPhase, InitProcedure
 from companion.navigator import Navigator, Setpoint, Waypoint
 from companion.protocol import VS_QUAL_CODES, VS_STATE_CODES
@@ -506,7 +506,7 @@ class CompanionCore:
             if not scale > 0:
                 return None
         pos = al.position_ned(p_map, scale)
-        r_body = al.attitude_ned(_quat_to_rot(track.q_map_cam_wxyz))
+        r_body = al.attitude_ned(quat_to_rot(track.q_map_cam_wxyz))
         cov = np.full((6, 6), NAN)
         cov[:3, :3] = al.covariance_ned(track.covariance, p_map, scale, scale_var)
         rot_cov = al.r_ned_map @ track.covariance[3:, 3:] @ al.r_ned_map.T
@@ -587,8 +587,3 @@ class CompanionCore:
             "EKF_CONV": 1.0 if st.converged else 0.0,
         }
 
-
-def _quat_to_rot(q: np.ndarray) -> np.ndarray:
-    from companion.alignment import quat_to_rot
-
-    return quat_to_rot(q)

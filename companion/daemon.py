@@ -39,6 +39,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion import keys
+from companion.alignment import quat_to_rot, rot_to_euler
 from companion.core import (
     CommandOutcome,
     CompanionCore,
@@ -443,8 +444,6 @@ class CompanionDaemon:
                                   "frame": "local_ned"}))
         q = core._att.at(t_usec)
         if q is not None:
-            from companion.alignment import quat_to_rot, rot_to_euler
-
             r, pi, y = rot_to_euler(quat_to_rot(q))  # type: ignore[arg-type]
             pubs.append(("attitude", {"q_wxyz": list(q), "roll_rad": r,  # type: ignore[call-overload]
                                       "pitch_rad": pi, "yaw_rad": y}))
