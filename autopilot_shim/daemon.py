@@ -679,13 +679,19 @@ class ShimDaemon:
     # -- main loop --------------------------------------------------------------------
     def _on_sensor(self, m: mavlink.MAVLink_message) -> None:
         t0 = time.perf_counter()
+        # Whatever arrived before this sample applies before this tick. Read before the
+        # pipelined answer below: once answered, the sim steps on and wakes its sync clients,
+        # whose messages would otherwise race this read and land one tick early in some runs
+        # (a loaded CI machine preempting us here made camera runs differ in the 4th digit).
+        # Already answered (run() does it as the sample arrives): read there, not here.
+        if not self.pipeline or self._pending is not None:
+            self.poll_udp()
         if self.pipeline and self._pending is not None:
             # Answer first, with the outputs already packed at the end of the last tick: the
             # sim steps while this sample is processed.
             self._send_hil(self._pending)
             self._pending = None
         self.time_usec = int(m.time_usec)
-        self.poll_udp()  # whatever arrived before this sample applies before this tick
         s = SensorInput(
             time_usec=self.time_usec,
             accel_frd_mps2=(m.xacc, m.yacc, m.zacc),
@@ -755,6 +761,8 @@ class ShimDaemon:
                     and data[9] == 0):
                 # A new HIL_SENSOR is arriving (the sim sends it first in each step): answer
                 # before spending the decode on it; the lockstep accounting is unchanged.
+                # UDP first, as in _on_sensor: after the answer the sim wakes its clients.
+                self.poll_udp()
                 self._send_hil(self._pending)
                 self._pending = None
             for m in parser.feed(data):

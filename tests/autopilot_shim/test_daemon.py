@@ -90,6 +90,38 @@ def test_every_hil_sensor_gets_exactly_one_actuator_answer_in_order(rig):
 _BACKLOG: dict[int, list] = {}
 
 
+def test_a_message_sent_once_a_sample_is_answered_applies_after_that_samples_tick(rig):
+    """GIVEN the pipelined answer (the sim steps on, and wakes its sync clients, as soon
+    as a HIL_SENSOR is answered) WHEN a client's message arrives right after an answer
+    THEN it is handled after the answered sample's tick, in every run: it never races
+    the tick's own UDP read (the race made loaded CI runs differ)."""
+    sim, d, gcs_sock, gcs = rig
+    for k in range(1, 20):
+        sim.step(k * 1000)
+    enc = Encoder(255, 190)
+    msg = enc.pack(mavlink.MAVLink_param_request_read_message(1, 1, b"MPC_XY_P", -1))
+    injected: list[int] = []
+    handled: list[int] = []
+    send_hil, handle = d._send_hil, d.handle
+
+    def send_then_wake_a_client(pkt):
+        send_hil(pkt)
+        if not injected:  # the fastest possible client: its datagram is in before we go on
+            injected.append(d.ticks)
+            gcs_sock.sendto(msg, ("127.0.0.1", gcs))
+
+    def recording_handle(m, ln):
+        if m.get_type() == "PARAM_REQUEST_READ":
+            handled.append(d.ticks)
+        return handle(m, ln)
+
+    d._send_hil, d.handle = send_then_wake_a_client, recording_handle
+    for k in range(20, 25):
+        sim.step(k * 1000)
+    assert _recv_type(gcs_sock, "PARAM_VALUE").param_id == "MPC_XY_P"
+    assert injected and handled == [injected[0] + 1]
+
+
 def _recv_type(sock, typ):
     """Next message of ``typ`` on ``sock``; the autopilot packs several per datagram, so
     messages read past are kept for the next call."""
