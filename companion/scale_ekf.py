@@ -67,11 +67,12 @@ After ``rejects_before_reset`` rejections of one kind in a row the filter conclu
 own state, not the sensor, is wrong (a bad initial pair, a VSLAM jump, a pressure step) and
 re-initialises from the next gated measurement of that kind (``_reinit_from``): vision sets
 ``m = h_v`` and widens ln(lambda) to ``reinit_log_scale_std``, so that the next vertical
-motion re-estimates the scale; pressure with a converged scale takes it for a pressure step
-and sets ``b = h_p - p_z``; pressure with an unconverged scale suspects the scale and sets
-``lambda = m / (h_p - b)``. Each uses the linearised covariance of its formula. Measured
-from initial pairs wrong by 0.1x .. 10x (map height or baro climb), the scale is back
-within 1 % after 8 s of +-0.3 m climbs.
+motion re-estimates the scale; pressure with a converged scale, or whose innovation jumped
+more than any scale error could make of the height change since the last accepted reading,
+takes it for a pressure step and sets ``b = h_p - p_z``; pressure otherwise (an unconverged
+scale) suspects the scale and sets ``lambda = m / (h_p - b)``. Each uses the linearised
+covariance of its formula. Measured from initial pairs wrong by 0.1x .. 10x (map height or
+baro climb), the scale is back within 1 % after 8 s of +-0.3 m climbs.
 
 Delays and asynchrony: the filter keeps a time-ordered log of every input (IMU samples,
 measurements, initialise and scale-reset events) over the last ``history_s`` with the state
@@ -168,6 +169,11 @@ class ScaleEkfParams:
         gated one re-initialises the state from it (see the module docstring) [count].
     reinit_log_scale_std: std of ln(lambda) after such a vision re-initialisation [-]
         (1.5: a factor 4.5 either way at 1 sigma; the scale is then all but unknown).
+    step_scale_error_max: the largest relative scale error [-] a run of pressure
+        rejections is put down to: when the innovation has jumped since the last accepted
+        reading by more than this times the metric height change since then (plus 3 sigma
+        of one reading), no scale error explains it and the run is a pressure step (b),
+        whether or not the scale has converged (9.0: a scale wrong by 10x).
     history_s: length of the input log for delayed measurements [s].
     converge_rel_std: convergence threshold on sigma_lambda / lambda [-].
     converge_travel_m: vertical travel since the last scale (re)init needed before
@@ -190,6 +196,7 @@ class ScaleEkfParams:
     gate_nis: float = 9.0
     rejects_before_reset: int = 10
     reinit_log_scale_std: float = 1.5
+    step_scale_error_max: float = 9.0
     history_s: float = 1.0
     converge_rel_std: float = 0.01
     converge_travel_m: float = 0.5
@@ -201,7 +208,7 @@ class ScaleEkfParams:
     def __post_init__(self) -> None:
         positive = ("pressure_noise_m", "vision_noise_map", "gate_nis", "history_s",
                     "converge_rel_std", "scale_min", "init_min_climb_m",
-                    "reinit_log_scale_std")
+                    "reinit_log_scale_std", "step_scale_error_max")
         non_negative = ("accel_noise_mps2_per_sqrthz", "bias_random_walk_m_per_sqrts",
                         "log_scale_random_walk_per_sqrts", "init_climb_std_mps",
                         "init_scale_rel_std_min", "converge_travel_m", "travel_deadband_m")
@@ -348,14 +355,16 @@ class ScaleEkf:
         self._anchor = 0.0                     # map height of the last counted step
         self._vrun = 0                         # vision rejections in a row
         self._prun = 0                         # pressure rejections in a row
+        # (metric height m exp(-mu) [m], innovation [m]) at the last accepted pressure
+        self._pok = (math.nan, math.nan)
 
     def _snapshot(self) -> tuple:
         return (self._t, self._m, self._w, self._mu, self._b, self._P, self._hv, self._sv,
-                self._travel, self._anchor, self._vrun, self._prun)
+                self._travel, self._anchor, self._vrun, self._prun, self._pok)
 
     def _restore(self, s: tuple) -> None:
         (self._t, self._m, self._w, self._mu, self._b, self._P, self._hv, self._sv,
-         self._travel, self._anchor, self._vrun, self._prun) = s
+         self._travel, self._anchor, self._vrun, self._prun, self._pok) = s
 
     # -- outputs --------------------------------------------------------------------------
     def state(self) -> ScaleEkfState:
@@ -706,6 +715,7 @@ class ScaleEkf:
             return (_REJECTED, y, nis, f"rejected: NIS {nis:.3g} > gate {gate:g}")
         if kind == _PRESSURE:
             self._prun = 0
+            self._pok = (m0 * math.exp(-mu0), y)
         else:
             self._vrun = 0
         self._m, self._w, self._mu, self._b = m, w0 + c1 * g, mu, b
@@ -738,14 +748,29 @@ class ScaleEkf:
             self._vrun = 0
         else:
             self._prun = 0
+            self._pok = ((self._m - float(k[0]) * y) * math.exp(-self._mu), y)
         return (_ACCEPTED, y, nis, "accepted (scale considered)")
+
+    def _pressure_jumped(self, z: float) -> bool:
+        """True if the pressure innovation ``z - (p_z + b)`` has jumped since the last
+        accepted reading by more than any scale error up to ``step_scale_error_max`` could
+        make of the metric height change since then, plus 3 sigma of one reading's noise: a
+        wrong scale grows the innovation with vertical motion, a sensor step at once."""
+        p_ok, y_ok = self._pok
+        if not (math.isfinite(p_ok) and math.isfinite(y_ok)):
+            return False
+        p_now = self._m * math.exp(-self._mu)
+        jump = abs(z - (p_now + self._b) - y_ok)
+        return jump > (self.params.step_scale_error_max * abs(p_now - p_ok)
+                       + 3.0 * math.sqrt(self._rp))
 
     def _reinit_from(self, kind: int, z: float) -> str:
         """Re-initialise after a run of rejections; returns what was reset.
 
         Vision: ``m = h_v`` (independent, var R) and ln(lambda) widened to
         ``reinit_log_scale_std`` (uncorrelated), so that the next vertical motion
-        re-estimates it. Pressure, if the scale is trusted (the convergence test holds): a
+        re-estimates it. Pressure, if the scale is trusted (the convergence test holds) or
+        the innovation jumped (``_pressure_jumped``: no scale error explains it): a
         pressure step, ``b = h_p - p_z`` with its linearised covariance. Pressure with an
         untrusted scale (e.g. a bad initial pair): the metric height is the suspect, so
         ``lambda = m / (h_p - b)`` with its linearised covariance when ``h_p - b`` is a
@@ -758,6 +783,8 @@ class ScaleEkf:
         m, mu = self._m, self._mu
         pr = self.params
         wide = pr.reinit_log_scale_std ** 2
+        jumped = kind == _PRESSURE and self._pressure_jumped(z)
+        self._pok = (math.nan, math.nan)  # the innovations after this start afresh
         if kind == _VISION:
             self._m = z
             self._P = (self._rv, 0.0, 0.0, 0.0, P11, 0.0, P13, max(P22, wide), 0.0, P33)
@@ -769,6 +796,8 @@ class ScaleEkf:
         trusted = (self._travel >= pr.converge_travel_m
                    and math.sqrt(P22) < pr.converge_rel_std)
         p_new = z - self._b
+        if not trusted and jumped:
+            trusted = True  # a step in the sensor, not the scale: take it into b, keep lambda
         if not trusted and abs(p_new) >= pr.init_min_climb_m and m / p_new > 0.0:
             # mu' = ln m - ln(z - b): gradient over (m, w, mu, b) [1/m, 0, 0, 1/p'],
             # plus the reading's noise R / p'^2; the floor keeps it from overconfidence
@@ -831,6 +860,7 @@ class ScaleEkf:
         self._anchor = hv
         self._vrun = 0
         self._prun = 0
+        self._pok = (math.nan, math.nan)
 
     def _apply_reset_scale(self) -> None:
         """Scale unknown: keep metric height/climb/bias, drop every covariance with ln(lambda).
@@ -852,3 +882,4 @@ class ScaleEkf:
         self._sv = False
         self._travel = 0.0
         self._vrun = 0
+        self._pok = (math.nan, math.nan)

@@ -985,7 +985,10 @@ def case_baro_step(short: bool) -> FaultCase:
                             step + 0.3))
         s = f.report.get("scale", {})
         c.append(at_most("scale error at the end [%]", s.get("error_pct", math.nan), 3.0))
-        c.append(holds("no failsafe", not f.text_times(r"lost", src=None, after_s=ts)))
+        # until the land command: the camera loses the floor in the last decimetres down
+        c.append(holds("no failsafe, no tracking loss until the land command",
+                       not [t for t in f.text_times(r"lost", src=None, after_s=ts)
+                            if t < f.sc.land_at_s]))
         return c
 
     return FaultCase(

@@ -330,15 +330,12 @@ def test_lossy_late_onboard_link_keeps_the_hover(table):
     assert _check(c, "vision delay")["value"] == pytest.approx(0.15, abs=0.01)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "companion scale EKF: ~0.2 s after a 2 m pressure step (10 gated pressure updates) its "
-    "re-initialisation takes the pressure as right and the scale as wrong (lambda 0.66 -> "
-    "0.28, bias unchanged), the vision positions grow 2.4x and the vehicle oscillates, "
-    "loses tracking and drifts ~10 m; the step should go into the bias b"))
 def test_pressure_step_does_not_move_the_camera_vehicle(table):
     c = table[0]["baro_step_2m"]
     _assert_passed(c)
     assert _check(c, "true height change after the step")["value"] <= 0.1
+    bias = _check(c, "scale EKF's pressure bias took the step")["value"]
+    assert bias == pytest.approx(2.0, abs=0.3)
 
 
 def test_gcs_link_lost_the_mission_goes_on(table):

@@ -550,6 +550,38 @@ def test_pressure_step_with_a_converged_scale_resets_the_bias_and_keeps_the_scal
     assert s1.converged
 
 
+@pytest.mark.parametrize("step_m", [-2.0, 2.0, 5.0])
+def test_pressure_step_in_hover_before_convergence_goes_into_the_bias(step_m):
+    """GIVEN a scale initialised but not yet converged (no travel after the init pair),
+    hovering WHEN the pressure sensor steps THEN the run of rejections re-initialises the
+    bias, not the scale: hovering, no scale error can make the innovation jump."""
+    scale = 0.66
+    flight = make_flight(scale, 4, duration_s=1.0)
+    ekf = ScaleEkf(matched_params(scale))
+    t, hv, hp, hp0 = flight.init
+    fly(ekf, flight, initialise=(t, hv, hp, hp0))
+    t = flight.imu[-1][0]
+    h = flight.height_m[-1]
+    hv_end = h * scale
+    for k in range(1, 60):  # hover a little first: accepted readings before the step
+        tk = t + k * DT_US
+        ekf.predict(tk, 0.0)
+        ekf.update_pressure(tk, h + flight.bias_m)
+        ekf.update_vision(tk, hv_end)
+    s0 = ekf.state()
+    assert not s0.converged
+    t = tk
+    for k in range(1, 2 * ekf.params.rejects_before_reset + 10):
+        tk = t + k * DT_US
+        ekf.predict(tk, 0.0)
+        ekf.update_pressure(tk, h + flight.bias_m + step_m)
+        ekf.update_vision(tk, hv_end)
+    assert ekf.counts().pressure_reinits == 1
+    s1 = ekf.state()
+    assert s1.bias_m - s0.bias_m == pytest.approx(step_m, abs=0.1)
+    assert s1.scale == pytest.approx(s0.scale, rel=1e-3)
+
+
 @pytest.mark.parametrize("calls, initialised", [
     (("reset", "init"), True),         # re-initialisation right after a VSLAM reset
     (("init", "reset"), False),        # a reset after an initialisation undoes it
