@@ -341,7 +341,9 @@ def test_flight_arm_takeoff_mode_goto_mission_rtl(sitl, tmp_path):
     assert out["armed"] and lis.wait_armed(True)
     ground_d = lis.position()[2]
     out = ok(sitl, "takeoff", "--alt", "1.5")
-    assert out["position_ned_m"][2] == pytest.approx(ground_d - 1.5, abs=0.06)
+    # gcs is done within its 0.05 m of 1.5 m over the ground *it* read (one mocap-noisy
+    # sample, like the listener's ground_d): 0.05 m plus both samples' noise
+    assert out["position_ned_m"][2] == pytest.approx(ground_d - 1.5, abs=0.08)
     assert lis.position()[2] == pytest.approx(ground_d - 1.5, abs=0.1)
     out = refused(sitl, "disarm")
     assert out["reason"] == "Disarming denied: not landed"
