@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from autopilot_shim.commander import AttitudeTarget, OffboardSetpoint, Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.geofence import FenceCheck, Geofence, GeofenceParams
-from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
+from autopilot_shim.mav import Encoder, FastCodec, Parser, TlogWriter, mavlink
 from autopilot_shim.mission import MissionItem, MissionServer, to_targets
 from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
 from autopilot_shim.params import PARAMS, ParamError, ParamStore, load_params
@@ -175,7 +175,7 @@ class ShimDaemon:
             self._epoll.register(ln.sock.fileno(), select.EPOLLIN)
             self._link_by_fd[ln.sock.fileno()] = ln
         self.busy_s = 0.0  # time spent handling HIL_SENSOR (PX4 "perf" style counter)
-        self._act_msg = mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 0)
+        self._act_codec = FastCodec(mavlink.MAVLink_hil_actuator_controls_message)
         self._controls = [0.0] * 16
         self.time_usec = 0
         # The answer to the next sample (pipelined): motors off until the first tick.
@@ -657,13 +657,10 @@ class ShimDaemon:
         """HIL_ACTUATOR_CONTROLS with the current motor outputs, stamped with the time of
         the sample they were computed from."""
         motors = self.core.motors
-        msg = self._act_msg
-        msg.time_usec = self.time_usec
         controls = self._controls
         controls[: len(motors)] = motors
-        msg.controls = controls
-        msg.mode = MAV_MODE_FLAG_SAFETY_ARMED if self.core.commander.armed else 0
-        return self.enc.pack(msg)
+        mode = MAV_MODE_FLAG_SAFETY_ARMED if self.core.commander.armed else 0
+        return self.enc.pack_fast(self._act_codec, self.time_usec, controls, mode, 0)
 
     def _send_hil(self, pkt: bytes) -> None:
         try:

@@ -1,4 +1,5 @@
-"""pymavlink plumbing for the autopilot: encoder, parser, and the .tlog recorder."""
+"""pymavlink plumbing for the autopilot and the sim: encoder, parser, a struct-speed codec
+for the 1 kHz simulator link, and the .tlog recorder."""
 
 from __future__ import annotations
 
@@ -16,7 +17,81 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 _CRC_EXTRA: dict[int, bytes] = {mid: bytes((cls.crc_extra,))
                                 for mid, cls in mavlink.mavlink_map.items()}
 
-__all__ = ["mavlink", "Encoder", "Parser", "TlogWriter"]
+__all__ = ["mavlink", "Encoder", "FastCodec", "Parser", "TlogWriter", "FAST_IDS"]
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+class FastCodec:
+    """Struct-level pack and unpack of one message type, byte for byte what pymavlink
+    gives (MAVLink 2, unsigned): the 1 kHz simulator link spends most of its per-message
+    time in pymavlink's generic code around the ``struct`` call (about 11 us to decode a
+    HIL_SENSOR, 3 us here). Messages with char fields are not taken (pymavlink strips
+    their NULs)."""
+
+    def __init__(self, cls: type[mavlink.MAVLink_message]) -> None:
+        if "c" in cls.unpacker.format or "s" in cls.unpacker.format:
+            raise ValueError(f"{cls.msgname}: char fields are not supported")
+        self.cls = cls
+        self.msgid = int(cls.id)
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.struct = struct.Struct(cls.unpacker.format)  # the wire order
+        self.size = self.struct.size
+        lens = cls.lengths                         # per wire field
+        offs = [sum(lens[:w]) for w in range(len(lens))]
+        # per declared field (the constructor's order): its slice of the flat wire tuple
+        self._slots = [(offs[w], lens[w]) for w in cls.orders]
+        self._flat = all(n == 1 for n in lens)
+        self._decl_of_wire = [cls.orders.index(w) for w in range(len(lens))]
+
+    def payload(self, *fields: object) -> bytes:
+        """The packed payload (full length) of the fields in declaration order (arrays as
+        sequences)."""
+        if self._flat:
+            return self.struct.pack(*[fields[i] for i in self._decl_of_wire])
+        flat: list[object] = []
+        for i in self._decl_of_wire:
+            f = fields[i]
+            if self._slots[i][1] == 1:
+                flat.append(f)
+            else:
+                flat.extend(f)  # type: ignore[call-overload]
+        return self.struct.pack(*flat)
+
+    def frame(self, seq: int, sysid: int, compid: int, payload: bytes) -> bytes:
+        """A MAVLink 2 frame of ``payload`` (trailing zeros cut, as MAVLink 2 does)."""
+        body = payload.rstrip(b"\x00") or payload[:1]
+        mid = self.msgid
+        head = _HEADER_V2.pack(0xFD, len(body), 0, 0, seq, sysid, compid, mid & 0xFFFF,
+                               mid >> 16)
+        crc = crc16.mcrf4xx(head[1:] + body + self.crc_extra)
+        return head + body + _CRC.pack(crc)
+
+    def decode(self, frame: bytes) -> mavlink.MAVLink_message:
+        """The message of a whole unsigned MAVLink 2 ``frame`` whose CRC has been checked."""
+        plen = frame[1]
+        body = frame[10:10 + plen]
+        if plen < self.size:
+            body += bytes(self.size - plen)
+        t = self.struct.unpack(body[:self.size])
+        if self._flat:
+            args: list[object] = [t[o] for o, _ in self._slots]
+        else:
+            args = [t[o] if n == 1 else list(t[o:o + n]) for o, n in self._slots]
+        m = self.cls(*args)
+        buf = bytearray(frame)
+        m._msgbuf = buf
+        m._payload = buf[6:-2]
+        m._crc = frame[-2] | frame[-1] << 8
+        m._header = mavlink.MAVLink_header(self.msgid, frame[2], frame[3], plen, frame[4],
+                                           frame[5], frame[6])
+        return m
+
+
+#: the simulator link's messages, decoded by :class:`FastCodec` (a 1 kHz pair each way)
+FAST_IDS = (mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+_FAST: dict[int, FastCodec] = {mid: FastCodec(mavlink.mavlink_map[mid]) for mid in FAST_IDS}
 
 
 class Encoder:
@@ -34,6 +109,16 @@ class Encoder:
         self.mav.send(msg)
         return self._out.pop()
 
+    def pack_fast(self, codec: FastCodec, *fields: object) -> bytes:
+        """What ``pack(codec.cls(*fields))`` gives, at struct speed (unsigned links only:
+        with signing on, the slow path signs)."""
+        mav = self.mav
+        if mav.signing.sign_outgoing:
+            return self.pack(codec.cls(*fields))
+        out = codec.frame(mav.seq, mav.srcSystem, mav.srcComponent, codec.payload(*fields))
+        mav.seq = (mav.seq + 1) % 256
+        return out
+
 
 class Parser:
     """Incremental parser for one link; garbage and bad packets are dropped and counted.
@@ -46,7 +131,9 @@ class Parser:
 
     A frame with a message id this dialect does not know is dropped and counted in
     ``unknown_ids`` (pymavlink would hand it on as an unchecked ``MAVLink_unknown``: its CRC
-    cannot be checked without the id's CRC_EXTRA, so random bytes pass as such frames).
+    cannot be checked without the id's CRC_EXTRA, so random bytes pass as such frames, and
+    on a stream its claimed length would swallow the frames behind it: found by fuzzing
+    TCP 4560). Unsigned MAVLink 2 frames of ``FAST_IDS`` are decoded by :class:`FastCodec`.
     :meth:`feed_datagram` is for links whose datagrams hold whole frames (UDP): a frame cut
     short at the end of a datagram is bad, not the start of the next datagram. The CRC is
     checked (fastcrc) before pymavlink's decode is tried, so garbage costs about a
@@ -117,7 +204,10 @@ class Parser:
                 i += 1
                 continue
             try:
-                out.append(decode(bytearray(buf[i:i + total])))
+                fast = _FAST.get(buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16) \
+                    if b == 0xFD and not buf[i + 2] & 1 else None
+                out.append(fast.decode(buf[i:i + total]) if fast is not None
+                           else decode(bytearray(buf[i:i + total])))
                 i += total
                 in_garbage = False
             except (mavlink.MAVError, struct.error, IndexError, ValueError):
@@ -130,6 +220,16 @@ class Parser:
             self.bad_packets += 1
             rest = b""
         self._buf = rest
+        return out
+
+    def flush_partial(self) -> list[mavlink.MAVLink_message]:
+        """No more bytes will complete the buffered partial frame (a stream link gone
+        quiet): it is bad (counted); returns the frames found after its start."""
+        out: list[mavlink.MAVLink_message] = []
+        while self._buf:
+            rest, self._buf = self._buf, b""
+            self.bad_packets += 1
+            out += self.feed(rest[1:])
         return out
 
     def feed_datagram(self, data: bytes) -> list[mavlink.MAVLink_message]:

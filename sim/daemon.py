@@ -44,7 +44,7 @@ import numpy as np
 
 from sim.airframe import load_airframe
 from sim.config import ConfigError
-from sim.mav import Encoder, Parser, mavlink
+from sim.mav import Encoder, FastCodec, Parser, mavlink
 from sim.plant import Truth
 from sim.scenario import Scenario, load_scenario
 from sim.simulation import Simulation
@@ -88,8 +88,25 @@ def truth_dict(t: Truth) -> dict[str, Any]:
     }
 
 
+#: a sync client's answer is first awaited spinning [s]: most come within a millisecond,
+#: and a blocked sim would add the wake-up latency of a sleeping process to every sync
+SYNC_SPIN_S = 0.002
+
+
 def _recv_line(c: SyncClient, timeout_s: float) -> dict[str, Any]:
     deadline = time.monotonic() + timeout_s
+    spin_until = time.perf_counter() + SYNC_SPIN_S
+    while b"\n" not in c.buf and time.perf_counter() < spin_until:
+        try:
+            chunk = c.sock.recv(65536, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            os.sched_yield()  # the client may be waiting for this core
+            continue
+        except OSError as exc:
+            raise SimError(f"sync client {c.name!r} disconnected ({exc})") from None
+        if not chunk:
+            raise SimError(f"sync client {c.name!r} disconnected")
+        c.buf += chunk
     while b"\n" not in c.buf:
         left = deadline - time.monotonic()
         if left <= 0:
@@ -139,8 +156,7 @@ class SimDaemon:
         self.answer_timeout_s = answer_timeout_s
         self.camera: Any = None  # a sim.camera_publisher.CameraPublisher when enabled
         self.enc = Encoder(sysid=1, compid=51)
-        self._sensor_msg = mavlink.MAVLink_hil_sensor_message(
-            0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        self._sensor_codec = FastCodec(mavlink.MAVLink_hil_sensor_message)
         self.parser = Parser()
         self.clients: list[SyncClient] = []
         self.history: deque[Truth] = deque(maxlen=HISTORY_STEPS)
@@ -275,16 +291,11 @@ class SimDaemon:
     def _send_sensors(self) -> None:
         s = self.sim.sensors()
         a, g, m = s.accel_frd_mps2, s.gyro_frd_rad_s, s.mag_frd_gauss
-        msg = self._sensor_msg  # reused: filling fields is cheaper than a new message
-        msg.time_usec = s.time_usec
-        msg.xacc, msg.yacc, msg.zacc = a
-        msg.xgyro, msg.ygyro, msg.zgyro = g
-        msg.xmag, msg.ymag, msg.zmag = m
-        msg.abs_pressure = s.abs_pressure_hpa
-        msg.pressure_alt = s.pressure_alt_m
-        msg.temperature = s.temperature_degc
-        msg.fields_updated = s.fields_updated
-        self._send_hil(self.enc.pack(msg))
+        # HIL_SENSOR at struct speed (1 kHz on the critical path of the lockstep)
+        self._send_hil(self.enc.pack_fast(
+            self._sensor_codec, s.time_usec, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1],
+            m[2], s.abs_pressure_hpa, 0.0, s.pressure_alt_m, s.temperature_degc,
+            s.fields_updated, 0))
 
     def _send_hil(self, out: bytes) -> None:
         assert self.hil is not None

@@ -140,9 +140,20 @@ def confirm(udp: socket.socket, target: tuple[str, int], parser: Parser, src: Mo
     seq = src.sync_seq
     udp.sendto(src.enc.pack(mavlink.MAVLink_timesync_message(0, seq)), target)
     deadline = time.monotonic() + timeout_s
+    spin_until = time.perf_counter() + 0.002  # the answer comes within tens of us: spin
     while time.monotonic() < deadline:
         try:
-            data = udp.recv(65536)
+            if time.perf_counter() < spin_until:
+                udp.setblocking(False)
+                try:
+                    data = udp.recv(65536)
+                except BlockingIOError:
+                    os.sched_yield()
+                    continue
+                finally:
+                    udp.settimeout(0.5)
+            else:
+                data = udp.recv(65536)
         except TimeoutError:
             continue
         for m in parser.feed(data):

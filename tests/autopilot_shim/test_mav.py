@@ -1,0 +1,78 @@
+"""The struct-speed codec of the simulator link gives pymavlink's bytes and messages.
+
+Property tests: for any field values, ``Encoder.pack_fast`` is byte for byte
+``Encoder.pack`` (MAVLink 2 trailing-zero truncation included, sequence numbers shared),
+and the parser's fast decode of a frame equals pymavlink's own decode of it.
+"""
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from autopilot_shim.mav import FAST_IDS, Encoder, FastCodec, Parser, mavlink
+
+F32 = st.floats(width=32, allow_nan=False)  # NaN != NaN: compared below as bytes instead
+U8 = st.integers(0, 255)
+U32 = st.integers(0, 2**32 - 1)
+U64 = st.integers(0, 2**64 - 1)
+ZEROISH = st.one_of(st.just(0.0), F32)  # zeros at the end exercise the truncation
+
+sensor_fields = st.tuples(U64, *[ZEROISH] * 13, U32, U8)
+actuator_fields = st.tuples(U64, st.lists(ZEROISH, min_size=16, max_size=16), U8, U64)
+
+
+def _same_message(a, b):
+    assert a.get_type() == b.get_type()
+    assert a.to_dict() == b.to_dict()
+    assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+    assert vars(a.get_header()) == vars(b.get_header())
+    assert a.get_srcSystem() == b.get_srcSystem() and a.get_seq() == b.get_seq()
+
+
+@settings(max_examples=200, deadline=None)
+@given(fields=sensor_fields, seq=U8)
+def test_hil_sensor_packs_and_decodes_as_pymavlink_does(fields, seq):
+    slow, fast = Encoder(1, 51), Encoder(1, 51)
+    slow.mav.seq = fast.mav.seq = seq
+    codec = FastCodec(mavlink.MAVLink_hil_sensor_message)
+    want = slow.pack(mavlink.MAVLink_hil_sensor_message(*fields))
+    got = fast.pack_fast(codec, *fields)
+    assert got == want
+    assert fast.mav.seq == slow.mav.seq  # the link's sequence goes on from either path
+    (m,) = Parser().feed(got)
+    _same_message(m, mavlink.MAVLink(None).decode(bytearray(want)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(fields=actuator_fields)
+def test_hil_actuator_controls_packs_and_decodes_as_pymavlink_does(fields):
+    codec = FastCodec(mavlink.MAVLink_hil_actuator_controls_message)
+    want = Encoder(1, 1).pack(mavlink.MAVLink_hil_actuator_controls_message(*fields))
+    got = Encoder(1, 1).pack_fast(codec, *fields)
+    assert got == want
+    (m,) = Parser().feed(got)
+    _same_message(m, mavlink.MAVLink(None).decode(bytearray(want)))
+
+
+def test_the_fast_ids_are_the_hil_pair_and_a_bad_crc_is_still_dropped():
+    assert set(FAST_IDS) == {mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
+                             mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS}
+    codec = FastCodec(mavlink.MAVLink_hil_sensor_message)
+    frame = bytearray(Encoder(1, 51).pack_fast(codec, 5, *[1.0] * 13, 0x1FFF, 0))
+    frame[-1] ^= 0xFF
+    p = Parser()
+    assert p.feed(bytes(frame)) == [] and p.bad_packets == 1
+
+
+def test_signed_links_take_the_signing_path():
+    enc = Encoder(1, 1)
+    enc.mav.signing.secret_key = bytes(range(32))
+    enc.mav.signing.sign_outgoing = True
+    codec = FastCodec(mavlink.MAVLink_hil_actuator_controls_message)
+    out = enc.pack_fast(codec, 7, [0.5] * 16, 128, 0)
+    assert out[2] & mavlink.MAVLINK_IFLAG_SIGNED  # signed by pymavlink, 13 bytes longer
+
+
+def test_messages_with_char_fields_are_refused():
+    with pytest.raises(ValueError, match="STATUSTEXT"):
+        FastCodec(mavlink.MAVLink_statustext_message)
