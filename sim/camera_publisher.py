@@ -18,6 +18,18 @@ from sim.plant import Truth
 from sim.world import PoorRegion, WorldConfig, make_world
 from vision.camera import CameraModel
 
+#: a camera lower than this over the ground [m] sees nothing: its lens is on the ground
+LENS_ON_GROUND_M = 0.01
+
+
+def frame_image(renderer: CameraRenderer, truth: Truth) -> np.ndarray:
+    """The (H, W) uint8 frame seen from ``truth``; black when the camera is within
+    ``LENS_ON_GROUND_M`` of the ground or under it (a hard landing, a bounce): the renderer
+    refuses such poses, and the sim must not stop for one."""
+    if -truth.pos_ned_m[2] < LENS_ON_GROUND_M:
+        return np.zeros(renderer.shape, np.uint8)
+    return renderer.render(np.asarray(truth.pos_ned_m), np.asarray(truth.q_wxyz))
+
 
 class CameraPublisher:
     """Renders and publishes one camera (see module docstring)."""
@@ -42,8 +54,7 @@ class CameraPublisher:
     def capture(self, truth: Truth) -> CameraFrame:
         """Render the frame seen from ``truth`` and publish it."""
         self.next_usec = truth.time_usec + self.period_usec
-        img = self.renderer.render(np.asarray(truth.pos_ned_m), np.asarray(truth.q_wxyz))
-        frame = CameraFrame.from_image(img, truth.time_usec)
+        frame = CameraFrame.from_image(frame_image(self.renderer, truth), truth.time_usec)
         self.publisher.put(frame.encode())
         self.published += 1
         return frame

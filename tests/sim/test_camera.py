@@ -175,6 +175,22 @@ def test_camera_below_ground_is_refused():
         ren.render(np.array([0.0, 0.0, 0.5]), LEVEL)
 
 
+@pytest.mark.parametrize("height_m, dark", [(0.0028, True), (0.0, True), (-0.5, True),
+                                           (0.05, False), (1.4, False)])
+def test_the_sim_camera_on_the_ground_sees_black_and_does_not_stop_the_sim(height_m, dark):
+    """GIVEN a landing that puts the camera's origin at (or through) the ground (it stopped
+    an experiments flight) WHEN the sim takes a frame THEN a black one, no exception."""
+    from sim.camera_publisher import frame_image
+    from sim.plant import Truth
+
+    ren = CameraRenderer(CAL, _dot_world(n=256), seed=0)
+    truth = Truth(0, (0.0, 0.0, -height_m), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0,) * 3,
+                  (0.0,) * 3, (0.0,) * 3, 47.0, 8.0, 488.0, 95500.0, 15.0, True)
+    img = frame_image(ren, truth)
+    assert img.shape == ren.shape and img.dtype == np.uint8
+    assert (img.max() == 0) == dark
+
+
 def test_horizon_shows_sky():
     ren = CameraRenderer(CAL, _dot_world(n=256), seed=0, noise_std=0.0, sky_value=200)
     img = ren.render(np.array([0.0, 0.0, -2.0]), _q([0, 1, 0], math.radians(35)))
