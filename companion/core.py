@@ -67,16 +67,17 @@ class CompanionParams:
     """
 
     init: InitParams = field(default_factory=InitParams)
-    # 5 s of history: the whole init climb is replayed once the map exists (below)
+    # 10 s of history: the whole init climb is replayed once the map exists (below), and
+    # an attempt may take its whole timeout (InitParams.timeout_s) and settle time
     ekf: ScaleEkfParams = field(default_factory=lambda: ScaleEkfParams(
-        history_s=5.0, accel_noise_mps2_per_sqrthz=0.01, vision_noise_map=0.003,
+        history_s=10.0, accel_noise_mps2_per_sqrthz=0.01, vision_noise_map=0.003,
         converge_rel_std=0.05))
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     lost_stop_s: float = 2.0
     ground_clearance_m: float = 0.10  # camera height above the ground at the arming point
     min_init_height_m: float = 0.3
     acceptance_m: float = 0.15
-    history_s: float = 3.0
+    history_s: float = 10.0  # the init's first-view pressure is looked up at its end
     scale_mode: str = "ekf"
 
     def __post_init__(self) -> None:
@@ -443,7 +444,11 @@ class CompanionCore:
         p_z0 = hp0 - b0  # metric height of the first view above the ground
         self._ground_plane_alt_m = b0
         if not all(math.isfinite(v) for v in (p_z0, h_v, h_v0)):
-            self.init.finished(t_usec, False, "no pressure or map height")
+            why = ("no pressure height at the first view" if not math.isfinite(p_z0)
+                   else "no map height (too few points on the ground plane)")
+            self.tracker.reset()
+            self.init.finished(t_usec, False, why)
+            texts.append(f"VSLAM init: scale not initialised ({why})")
             return
         # The first height pair (h_v, p_z) at the first view, with b the ground's pressure
         # altitude and h_p averaged over 0.4 s (one reading is ~10 cm noisy); then the

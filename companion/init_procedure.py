@@ -41,7 +41,10 @@ class InitAction(enum.Enum):
 class InitParams:
     """Tuning of the procedure.
 
-    climb_m: height gained between the two views [m].
+    climb_m: height gained between the two views, at least [m].
+    climb_per_height: and at least this fraction of the height it starts from [-]: the
+        two views' parallax is the climb over the height, so a fixed climb that makes a map
+        at 1.4 m gives an ill-conditioned pair at 3.3 m (0.2: 0.3 m at 1.4 m, 0.66 m at 3.3 m).
     stream_s: height setpoints streamed before OFFBOARD is asked for [s] (PX4's rule).
     settle_band_m: the climb is complete within this of its target [m].
     settle_s: and after holding there this long [s].
@@ -50,6 +53,7 @@ class InitParams:
     """
 
     climb_m: float = 0.3
+    climb_per_height: float = 0.2
     stream_s: float = 0.3
     settle_band_m: float = 0.03
     settle_s: float = 0.3
@@ -94,7 +98,8 @@ class InitProcedure:
         if not math.isfinite(height_up_m):
             self.message = "no height estimate from the autopilot"
             return False
-        self._climb_m = climb_m if math.isfinite(climb_m) and climb_m > 0 else self.p.climb_m
+        self._climb_m = climb_m if math.isfinite(climb_m) and climb_m > 0 else max(
+            self.p.climb_m, self.p.climb_per_height * height_up_m)
         self.hover_height_up_m = height_up_m
         self.attempt = 1
         self._begin(time_usec, InitPhase.STREAM)

@@ -62,6 +62,19 @@ def test_init_streams_then_climbs_then_finishes():
     assert init.update(1_100_000, 1.7).height_sp_up_m == pytest.approx(1.4)
 
 
+@pytest.mark.parametrize("height_m, asked_m, climb_m", [
+    (1.4, math.nan, 0.3),    # the paper's indoor height: the 0.3 m floor
+    (3.3, math.nan, 0.66),   # outdoor: the same parallax, 20 % of the height
+    (3.3, 0.4, 0.4),         # a climb the ground asks for is flown as asked
+])
+def test_init_climb_keeps_the_parallax_of_the_two_views(height_m, asked_m, climb_m):
+    init = InitProcedure(InitParams(stream_s=0.0))
+    assert init.start(0, height_m, asked_m)
+    step = init.update(100, height_m)
+    assert step.action is InitAction.START
+    assert step.height_sp_up_m == pytest.approx(height_m + climb_m)
+
+
 def test_init_retries_then_fails():
     init = InitProcedure(InitParams(attempts=2, stream_s=0.0, settle_s=0.0))
     assert init.start(0, 1.0)
