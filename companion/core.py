@@ -32,7 +32,7 @@ from companion.init_procedure import InitAction, InitParams, InitPhase, InitProc
 from companion.navigator import Navigator, Setpoint, Waypoint
 from companion.protocol import VS_QUAL_CODES, VS_STATE_CODES
 from companion.scale_ekf import ScaleEkf, ScaleEkfParams, ScaleEkfState, vertical_accel_up_mps2
-from vision.camera import CameraModel
+from vision.camera import R_BODY_CAM, CameraModel
 from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality, TrackResult
 
 NAN = float("nan")
@@ -414,7 +414,7 @@ class CompanionCore:
             finish = step.action is InitAction.FINISH
             if self.init.phase is InitPhase.FAILED:
                 texts.append(f"VSLAM init failed: {self.init.message}")
-        track = self.tracker.process(image, time_usec)
+        track = self.tracker.process(image, time_usec, self._rotation_prior(time_usec))
         self.last_h_v = NAN
         if finish:
             self._finish_init(time_usec, h_up, texts)
@@ -423,6 +423,15 @@ class CompanionCore:
         setpoint = self._setpoint(dt_s, time_usec, track, vision, height_sp, texts)
         self.last_track = track
         return FrameOutput(time_usec, track, vision, setpoint, request_offboard, tuple(texts))
+
+    def _rotation_prior(self, t_usec: int) -> np.ndarray | None:
+        """The camera's orientation in the map frame at ``t_usec`` from the autopilot's
+        attitude (``R_ned_map^T R_ned_body R_body_cam``), for the tracker's motion model;
+        None before a map is aligned or without an attitude."""
+        q = self._att.at(t_usec)
+        if self.align is None or q is None or self.tracker.state is not TrackerState.TRACKING:
+            return None
+        return self.align.r_ned_map.T @ quat_to_rot(q) @ R_BODY_CAM  # type: ignore[arg-type]
 
     def _finish_init(self, t_usec: int, h_up: float, texts: list[str]) -> None:
         res = self.tracker.finish_initialisation()

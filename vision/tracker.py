@@ -198,6 +198,7 @@ class Tracker:
         self.state = TrackerState.NOT_INITIALISED
         self._pose: Pose | None = None
         self._velocity = np.zeros(6)
+        self._rot_prior: np.ndarray | None = None  # this frame's, from process()
         self._prev_img: np.ndarray | None = None
         self._ids = np.zeros(0, np.int64)
         self._px = np.zeros((0, 2), np.float32)
@@ -280,8 +281,25 @@ class Tracker:
         return InitialisationResult(True, "ok", res.model, int(alive.sum()), res.parallax_deg)
 
     # ------------------------------------------------------------------ per frame
-    def process(self, frame_gray: np.ndarray, time_usec: int) -> TrackResult:
-        """Track one (H, W) uint8 frame taken at ``time_usec``; never waits for the mapper."""
+    def process(self, frame_gray: np.ndarray, time_usec: int,
+                r_map_cam_prior: np.ndarray | None = None) -> TrackResult:
+        """Track one (H, W) uint8 frame taken at ``time_usec``; never waits for the mapper.
+
+        ``r_map_cam_prior``: (3, 3) the camera's orientation in the map frame at this frame
+        from another sensor (a flight controller's attitude): the motion model then predicts
+        only the translation, so a sudden rotation (a gust, a push: 15 degrees between two
+        10 Hz frames) does not throw the feature search off; the pose is still the image's.
+        None, or not finite: constant velocity for both.
+        """
+        if r_map_cam_prior is not None:
+            r = np.asarray(r_map_cam_prior, dtype=np.float64)
+            if r.shape != (3, 3):
+                raise ValueError(f"Tracker.process: r_map_cam_prior must be (3, 3), not "
+                                 f"{r.shape}")
+            ok = bool(np.isfinite(r).all()) and np.allclose(r @ r.T, np.eye(3), atol=1e-3)
+            self._rot_prior = r if ok else None
+        else:
+            self._rot_prior = None
         t0 = time.perf_counter()
         self.mapper.tracking_started()
         try:
@@ -416,7 +434,12 @@ class Tracker:
 
     def _predict(self) -> Pose:
         assert self._pose is not None
-        return self._pose.retract(self._velocity * self.config.motion_decay)
+        pred = self._pose.retract(self._velocity * self.config.motion_decay)
+        prior = self._rot_prior
+        if prior is None:
+            return pred
+        r_cam_map = prior.T  # the prior's rotation about the constant-velocity centre
+        return Pose(r_cam_map, -r_cam_map @ pred.centre)
 
     def _track(self, image: np.ndarray,
                prev_img: np.ndarray, time_usec: int, t0: float) -> TrackResult:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import replace
@@ -376,3 +377,47 @@ def test_relocaliser_is_rotation_invariant(camera, outdoor_renderer):
     # a view of ground the map never saw is refused rather than guessed
     far = outdoor_renderer.render(np.array([9.0, -7.0, -2.0]), np.array([1.0, 0, 0, 0]))
     assert tracker.relocaliser.relocalise(far, snap) is None
+
+
+def _roll_burst_flight(renderer, tracker, prior: bool):
+    """GIVEN a map made by a 0.3 m climb from 1.4 m over the outdoor texture, hovering
+    WHEN the vehicle rolls 35 degrees and back within 0.6 s (a push answered hard), at
+    10 Hz frames THEN the tracker's results per burst frame; ``prior``: each frame gets
+    the true camera orientation in the map frame (what the companion derives from the
+    autopilot's attitude)."""
+    def q_roll(deg):
+        a = math.radians(deg) / 2
+        return np.array([math.cos(a), math.sin(a), 0.0, 0.0])
+
+    t = 0
+    frames = [(np.array([0.0, 0.0, -1.4 - 0.03 * k]), q_roll(0)) for k in range(11)]
+    frames += [(np.array([0.0, 0.0, -1.7]), q_roll(0))] * 5
+    burst = [10, 25, 35, 25, 10, 0, 0, 0]
+    frames += [(np.array([0.0, 0.0, -1.7]), q_roll(d)) for d in burst]
+    r_ned_map = quat_to_rot(frames[0][1]) @ R_BODY_CAM
+    out = []
+    tracker.start_initialisation()
+    for k, (pos, q) in enumerate(frames):
+        img = renderer.render(pos, q)
+        r_map_cam = r_ned_map.T @ quat_to_rot(q) @ R_BODY_CAM
+        r = tracker.process(img, t, r_map_cam if prior else None)
+        if k == 10:
+            assert tracker.finish_initialisation().success
+        if k >= len(frames) - len(burst):
+            out.append(r)
+        t += 100_000
+    return out
+
+
+def test_an_attitude_prior_keeps_tracking_through_a_hard_roll(camera, outdoor_renderer):
+    with_prior = _roll_burst_flight(outdoor_renderer, Tracker(camera, threaded_mapper=False,
+                                                              seed=1), prior=True)
+    assert all(r.quality is TrackingQuality.GOOD for r in with_prior), [
+        r.quality for r in with_prior]
+    assert np.linalg.norm(with_prior[-1].position_map - with_prior[0].position_map) < 0.05
+    # the same frames with the constant-velocity model alone: the search starts 15 degrees
+    # off at the onset and the reversal
+    without = _roll_burst_flight(outdoor_renderer, Tracker(camera, threaded_mapper=False,
+                                                           seed=1), prior=False)
+    assert any(r.quality is not TrackingQuality.GOOD or r.state is not TrackerState.TRACKING
+               for r in without)
