@@ -153,8 +153,11 @@ def summary(results: dict[str, Figures]) -> list[Row]:
                 "1 ms tick budget", 1000.0, r["tick_p99_budget_fraction"],
                 "ratio = fraction of the budget"),
             Row("tick", "autopilot 1 kHz tick, median", r["tick_median_us"], "us",
-                "pymavlink decode of one HIL_SENSOR", r["hil_sensor_parse_us"],
+                "the link's decode of one HIL_SENSOR", r["hil_sensor_parse_us"],
                 r["tick_over_parse"]),
+            Row("tick", "the link's decode of one HIL_SENSOR (Parser, FastCodec)",
+                r["hil_sensor_parse_us"], "us", "pymavlink's decode of the same frame",
+                r["pymavlink_decode_us"], r["parse_over_pymavlink"]),
         ]
     r = results.get("tracker")
     if r:

@@ -1,8 +1,8 @@
 """The autopilot's 1 kHz tick (estimator, observer, reference model, NDI, attitude, mixer).
 
 Figures: microseconds per tick, the fraction of the 1 ms budget it uses, and its ratio to
-a baseline measured in the same run: pymavlink parsing one HIL_SENSOR (the unavoidable
-per-tick cost of the link).
+a baseline measured in the same run: the link's decode of one HIL_SENSOR (the per-tick cost
+of the link), which is itself timed against pymavlink's own decode of the same frame.
 """
 
 from __future__ import annotations
@@ -56,6 +56,13 @@ def run(n: int = 20000) -> dict[str, float]:
         parser.feed(pkt)
         base.append(time.perf_counter_ns() - t0)
     parse_us = statistics.median(base) / 1000
+    mav = mavlink.MAVLink(None)
+    slow = []
+    for _ in range(n):
+        t0 = time.perf_counter_ns()
+        mav.decode(bytearray(pkt))
+        slow.append(time.perf_counter_ns() - t0)
+    pymavlink_us = statistics.median(slow) / 1000
     return {
         "tick_median_us": tick_us,
         "tick_p99_us": p99_us,
@@ -63,6 +70,8 @@ def run(n: int = 20000) -> dict[str, float]:
         "tick_p99_budget_fraction": p99_us / 1000.0,
         "hil_sensor_parse_us": parse_us,
         "tick_over_parse": tick_us / parse_us,
+        "pymavlink_decode_us": pymavlink_us,
+        "parse_over_pymavlink": parse_us / pymavlink_us,
     }
 
 

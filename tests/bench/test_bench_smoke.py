@@ -103,7 +103,8 @@ def test_rotorpy_baseline_is_the_same_airframe_in_its_own_frame(rotor, more):
 
 def test_tick_bench_reports_the_budget_fraction():
     r = bench_tick.run(n=300)
-    finite_positive(r, "tick_median_us", "tick_p99_us", "hil_sensor_parse_us")
+    finite_positive(r, "tick_median_us", "tick_p99_us", "hil_sensor_parse_us",
+                    "pymavlink_decode_us")
     assert r["tick_budget_fraction"] == pytest.approx(r["tick_median_us"] / 1000.0)
     assert r["tick_p99_budget_fraction"] == pytest.approx(r["tick_p99_us"] / 1000.0)
     assert r["tick_p99_us"] >= r["tick_median_us"]
