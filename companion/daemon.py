@@ -169,12 +169,14 @@ class CompanionDaemon:
         # the scale the vision position used: the EKF's, or the height ratio's (--scale-mode)
         scale, scale_var = ((st.scale, st.scale_var) if self.core.p.scale_mode == "ekf"
                             else self.core.ratio_scale)
-        self.records.append([
+        # plain floats: numpy scalars and ints would cost more per row than the soak's
+        # allowance for this recorder (sim.faults.record_mib_per_min) and hide a leak
+        self.records.append([float(x) for x in (
             out.time_usec, VS_STATE_CODES[tr.state.value], VS_QUAL_CODES[tr.quality.value],
             *tr.position_map, scale, scale_var, st.bias_m, st.bias_var,
             float(st.converged), tr.n_keyframes, tr.n_map_points, tr.processing_time_s,
             self.core.reset_counter, math.nan if baro is None else float(baro),  # type: ignore[arg-type]
-            float(v is not None), *vp, self.core.last_h_v])
+            float(v is not None), *vp, self.core.last_h_v)])
 
     def save_record(self) -> None:
         """Write the per-frame record to ``--record`` (npz: ``columns``, ``data``)."""
