@@ -21,6 +21,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from sim.config import non_finite_path
+
 EARTH_RADIUS_M = 6_371_000.0  # the autopilot's local-tangent-plane projection radius
 NAN = math.nan
 
@@ -157,27 +159,6 @@ def _integer(obj: dict[str, Any], key: str, where: str) -> int:
     return v
 
 
-
-def _non_finite_path(obj: Any, path: str = "") -> str | None:
-    """Where ``obj`` (parsed JSON) holds NaN or an infinity (Python's json reads the
-    non-JSON tokens NaN and Infinity, and 1e400 as inf), or None."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return path or "<root>"
-    if isinstance(obj, dict):
-        items: Any = obj.items()
-    elif isinstance(obj, list):
-        items = ((f"[{i}]", v) for i, v in enumerate(obj))
-    else:
-        return None
-    for k, v in items:
-        key = str(k)
-        sub = _non_finite_path(v, path + key if key.startswith("[") else
-                               (f"{path}.{key}" if path else key))
-        if sub is not None:
-            return sub
-    return None
-
-
 def parse_plan(text: str, name: str = "<plan>") -> Plan:
     """Parse QGroundControl ``.plan`` JSON; ``name`` (the file) prefixes every error."""
     try:
@@ -187,7 +168,7 @@ def parse_plan(text: str, name: str = "<plan>") -> Plan:
                         f"{exc.colno})") from None
     if not isinstance(doc, dict):
         raise PlanError(f"{name}: expected a JSON object (a QGroundControl plan)")
-    where = _non_finite_path(doc)
+    where = non_finite_path(doc)
     if where is not None:  # json reads NaN and Infinity; a plan writes null for "not set"
         raise PlanError(f"{name}: {where}: not a finite number (null means not set)")
     if doc.get("fileType") != "Plan":

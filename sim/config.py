@@ -66,13 +66,13 @@ def read_json(path: str | Path) -> Any:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{p}: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
-    where = _non_finite_path(data)
+    where = non_finite_path(data)
     if where is not None:
         raise ConfigError(f"{p}: {where}: not a finite number")
     return data
 
 
-def _non_finite_path(obj: Any, path: str = "") -> str | None:
+def non_finite_path(obj: Any, path: str = "") -> str | None:
     """Where ``obj`` (parsed JSON) holds NaN or an infinity (Python's json reads the
     non-JSON tokens NaN and Infinity, and 1e400 as inf), or None."""
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -85,7 +85,7 @@ def _non_finite_path(obj: Any, path: str = "") -> str | None:
         return None
     for k, v in items:
         key = str(k)
-        sub = _non_finite_path(v, path + key if key.startswith("[") else
+        sub = non_finite_path(v, path + key if key.startswith("[") else
                                (f"{path}.{key}" if path else key))
         if sub is not None:
             return sub
