@@ -126,6 +126,20 @@ def test_flight_over_3d_objects_tracks_a_non_planar_scene(camera):
     assert ate.rmse < 0.01 * flown, (ate.rmse, flown)
 
 
+def _region_share(ren, region):
+    """(shares, on_frame): ``on_frame`` appends to ``shares`` the fraction of the image (a
+    16 px grid) that sees ``region`` from each frame's pose."""
+    uu, vv = np.meshgrid(np.arange(0, 752, 16), np.arange(0, 480, 16))
+    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    shares: list[float] = []
+
+    def on_frame(s, r):
+        g = ren.ground_point(s.pos_ned_m, s.q_wxyz, pix)
+        shares.append(float(region.contains(g[:, 0], g[:, 1]).mean()))
+
+    return shares, on_frame
+
+
 def test_uniform_floor_goes_poor_then_lost_then_relocalises(camera):
     region = PoorRegion("uniform", 4.0, 30.0, -14.0, 14.0)
     world = make_world(WorldConfig(kind="outdoor", seed=1, texel_m=0.008, size_texels=4096,
@@ -135,14 +149,7 @@ def test_uniform_floor_goes_poor_then_lost_then_relocalises(camera):
     wps = [Waypoint(0, (0, 0, -h)), Waypoint(1, (0, 0, -h)), Waypoint(3, (0, 0.3, -h)),
            Waypoint(4, (0, 0.3, -h)), Waypoint(14, (8, 0.3, -h)), Waypoint(15, (8, 0.3, -h)),
            Waypoint(22, (0, 0.3, -h))]
-    uu, vv = np.meshgrid(np.arange(0, 752, 16), np.arange(0, 480, 16))
-    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
-    uniform = []
-
-    def frac(s, r):
-        g = ren.ground_point(s.pos_ned_m, s.q_wxyz, pix)
-        uniform.append(float(region.contains(g[:, 0], g[:, 1]).mean()))
-
+    uniform, frac = _region_share(ren, region)
     tracker = Tracker(camera, threaded_mapper=False)
     samples, results = fly(tracker, ren, wps, rate_hz=10.0, on_frame=frac)
     t = np.array([s.time_usec for s in samples]) / 1e6
@@ -190,14 +197,7 @@ def test_paving_gives_no_wrong_pose_and_relocalises_after(camera):
     wps = [Waypoint(0, (0, 0, -h)), Waypoint(1, (0, 0, -h)), Waypoint(3, (0, 0.3, -h)),
            Waypoint(4, (0, 0.3, -h)), Waypoint(14, (8, 0.3, -h)), Waypoint(15, (8, 0.3, -h)),
            Waypoint(18, (8, 0.3, -h), 1.0), Waypoint(25, (0, 0.3, -h), 1.0)]
-    uu, vv = np.meshgrid(np.arange(0, 752, 16), np.arange(0, 480, 16))
-    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
-    paved = []
-
-    def frac(s, r):
-        g = ren.ground_point(s.pos_ned_m, s.q_wxyz, pix)
-        paved.append(float(region.contains(g[:, 0], g[:, 1]).mean()))
-
+    paved, frac = _region_share(ren, region)
     tracker = Tracker(camera, threaded_mapper=False)
     samples, results = fly(tracker, ren, wps, rate_hz=10.0, on_frame=frac)
     t = np.array([s.time_usec for s in samples]) / 1e6
