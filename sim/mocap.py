@@ -127,6 +127,10 @@ def drain(udp: socket.socket) -> int:
     return n
 
 
+def _answers(msgs: list[mavlink.MAVLink_message], seq: int) -> bool:
+    return any(m.get_type() == "TIMESYNC" and m.tc1 != 0 and m.ts1 == seq for m in msgs)
+
+
 def confirm(udp: socket.socket, target: tuple[str, int], parser: Parser, src: MocapSource,
             timeout_s: float = 20.0) -> bool:
     """Make sure the autopilot has taken the estimate before the sim goes on.
@@ -140,25 +144,27 @@ def confirm(udp: socket.socket, target: tuple[str, int], parser: Parser, src: Mo
     seq = src.sync_seq
     udp.sendto(src.enc.pack(mavlink.MAVLink_timesync_message(0, seq)), target)
     deadline = time.monotonic() + timeout_s
-    spin_until = time.perf_counter() + 0.002  # the answer comes within tens of us: spin
+    # the answer comes within tens of microseconds: spin for it first, then block
+    spin_until = time.perf_counter() + 0.002
+    udp.setblocking(False)
+    try:
+        while time.perf_counter() < spin_until:
+            try:
+                data = udp.recv(65536)
+            except BlockingIOError:
+                os.sched_yield()
+                continue
+            if _answers(parser.feed(data), seq):
+                return True
+    finally:
+        udp.settimeout(0.5)
     while time.monotonic() < deadline:
         try:
-            if time.perf_counter() < spin_until:
-                udp.setblocking(False)
-                try:
-                    data = udp.recv(65536)
-                except BlockingIOError:
-                    os.sched_yield()
-                    continue
-                finally:
-                    udp.settimeout(0.5)
-            else:
-                data = udp.recv(65536)
+            data = udp.recv(65536)
         except TimeoutError:
             continue
-        for m in parser.feed(data):
-            if m.get_type() == "TIMESYNC" and m.tc1 != 0 and m.ts1 == seq:
-                return True
+        if _answers(parser.feed(data), seq):
+            return True
     return False
 
 
