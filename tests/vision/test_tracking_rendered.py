@@ -19,12 +19,10 @@ from vision.geometry import matrix_to_rotvec
 from vision.mapper import Mapper
 from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality
 
-SLOW = os.environ.get("MONOFLIGHT_SLOW") == "1"
-
 
 @pytest.mark.parametrize("rate_hz", [
     10.0,  # the paper's VSLAM rate
-    pytest.param(20.0, marks=pytest.mark.skipif(not SLOW, reason="set MONOFLIGHT_SLOW=1")),
+    20.0,
 ])
 def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_renderer,
                                                                rate_hz):
@@ -63,7 +61,7 @@ def test_60s_outdoor_flight_never_lost_and_ate_under_1_percent(camera, outdoor_r
 
 @pytest.mark.parametrize("duration_s", [
     20.0,
-    pytest.param(60.0, marks=pytest.mark.skipif(not SLOW, reason="set MONOFLIGHT_SLOW=1")),
+    60.0,
 ])
 def test_outdoor_flight_with_motion_blur_never_lost_and_ate_under_1_percent(
         camera, outdoor_renderer, duration_s):
@@ -289,7 +287,6 @@ def test_keyframe_cap_holds_and_cost_stays_flat(camera, outdoor_renderer):
     _check_cap(camera, outdoor_renderer, 30.0, 10.0, cap=4)
 
 
-@pytest.mark.skipif(not SLOW, reason="5-minute flight; set MONOFLIGHT_SLOW=1")
 def test_keyframe_cap_over_a_5_minute_flight(camera, outdoor_renderer):
     _check_cap(camera, outdoor_renderer, 300.0, 20.0, cap=12)
 
