@@ -693,8 +693,9 @@ class ShimDaemon:
             ls = mavlink.MAV_LANDED_STATE_IN_AIR
         return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, ls)
 
-    def build(self, msgid: int) -> mavlink.MAVLink_message | None:
-        """Any message this autopilot streams or can be asked for."""
+    def build(self, msgid: int, link: UdpLink | None = None) -> mavlink.MAVLink_message | None:
+        """Any message this autopilot streams or can be asked for (``link``: the link it is
+        streamed on, for the messages that report over a link's interval)."""
         if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat_msg()
         if msgid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -703,7 +704,7 @@ class ShimDaemon:
             self.missions.current = min(self.core.commander.mission_idx,
                                         max(0, len(self.missions.items) - 1))
             return self.missions.mission_current()
-        return self.telemetry.build(msgid)
+        return self.telemetry.build(msgid, link.name if link is not None else None)
 
     def _telemetry(self) -> None:
         t = self.time_usec
@@ -711,7 +712,7 @@ class ShimDaemon:
             self.telemetry.battery.update(0.01, self.core.motors, self.core.commander.armed)
         for ln in self.links:
             for mid in ln.streams.due(t):
-                msg = self.build(mid)
+                msg = self.build(mid, ln)
                 if msg is not None:
                     self.send(msg, ln)
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 from autopilot_shim.attitude_control import AttitudeController, AttitudeControlParams
 from autopilot_shim.attitude_estimator import AttitudeEstimator, MahonyParams
 from autopilot_shim.commander import Commander, CommanderParams, EstimateStatus
+from autopilot_shim.imu_integrator import ImuIntegrator
 from autopilot_shim.mixer import Mixer, Rotor
 from autopilot_shim.ndi import NdiController, NdiParams
 from autopilot_shim.observer import HeightObserver, ObserverParams, PositionObserver
@@ -174,6 +175,8 @@ class FlightCore:
         self.accel_ned_mps2: Vec3 = (0.0, 0.0, 0.0)
         self.pressure_alt_m = math.nan
         self.last_sensor: SensorInput | None = None
+        # every IMU sample integrated, for the telemetry's interval means (anti-aliasing)
+        self.imu_integrator = ImuIntegrator()
         self._was_active = False
         # Kinematic acceleration for the attitude estimator's tilt reference: the derivative
         # of the observer's vision-anchored velocity, low-passed (ATT_ACC_COMP_T). At the
@@ -280,6 +283,7 @@ class FlightCore:
         self.time_usec = s.time_usec
         self.commander.time_usec = s.time_usec
         self.last_sensor = s
+        self.imu_integrator.update(dt, s.time_usec, s.accel_frd_mps2, s.gyro_frd_rad_s)
         hgt = self.hgt
         if s.baro_new:
             self.pressure_alt_m = s.pressure_alt_m

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from autopilot_shim.flight import FlightCore
+from autopilot_shim.imu_integrator import ImuMark
 from autopilot_shim.mav import mavlink
 from autopilot_shim.quat import quat_to_euler
 
@@ -143,6 +144,7 @@ class Telemetry:
         self.core = core
         self.battery = Battery()
         self.boot_wall_usec = boot_wall_usec
+        self._imu_marks: dict[str, ImuMark] = {}  # per link: the IMU totals at its last HIGHRES_IMU
         self._builders: dict[int, Callable[[], mavlink.MAVLink_message]] = {
             M.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             M.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
@@ -163,8 +165,15 @@ class Telemetry:
         """True if :meth:`build` knows ``msgid``."""
         return msgid in self._builders
 
-    def build(self, msgid: int) -> mavlink.MAVLink_message | None:
-        """The message ``msgid`` now, or None if this autopilot does not produce it."""
+    def build(self, msgid: int, link: str | None = None) -> mavlink.MAVLink_message | None:
+        """The message ``msgid`` now, or None if this autopilot does not produce it.
+
+        ``link``: the link it is streamed on; HIGHRES_IMU then carries the mean over the
+        interval since that link's previous one (see :mod:`autopilot_shim.imu_integrator`),
+        without (a one-off request) the latest sample.
+        """
+        if msgid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
+            return self.highres_imu(link)
         f = self._builders.get(msgid)
         return f() if f is not None else None
 
@@ -246,11 +255,16 @@ class Telemetry:
         return M.MAVLink_attitude_quaternion_message(
             self._ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2], [0.0] * 4)
 
-    def highres_imu(self) -> mavlink.MAVLink_message:
+    def highres_imu(self, link: str | None = None) -> mavlink.MAVLink_message:
         s = self.core.last_sensor
         nan3 = (math.nan,) * 3
         a = s.accel_frd_mps2 if s else nan3
         g = s.gyro_frd_rad_s if s else nan3
+        if s is not None and link is not None:
+            mean, self._imu_marks[link] = self.core.imu_integrator.mean_since(
+                self._imu_marks.get(link))
+            if mean.samples:
+                a, g = mean.accel_frd_mps2, mean.gyro_frd_rad_s
         mg = s.mag_frd_gauss if s else nan3
         pa = s.abs_pressure_hpa if s else math.nan
         alt = s.pressure_alt_m if s else math.nan
