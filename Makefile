@@ -21,10 +21,11 @@ $(BIN)/sitl: pyproject.toml constraints.txt Makefile
 flight: $(BIN)/sitl
 	$(BIN)/sitl run --scenario scenarios/hover_indoor.json --vision camera --speed 0 --out out/hover_indoor
 
-# Tests, lint and types (what CI runs), on the locked versions.
+# Tests, lint, types and the layers (what CI runs), on the locked versions.
 test: $(BIN)/sitl
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 	$(BIN)/pytest
 
 bench: $(BIN)/sitl
@@ -53,6 +54,7 @@ test-latest:
 	.venv-latest/bin/pip install -q -e '.[dev]'
 	.venv-latest/bin/ruff check .
 	.venv-latest/bin/mypy
+	.venv-latest/bin/lint-imports
 	MONOFLIGHT_UNLOCKED=1 .venv-latest/bin/pytest
 
 clean:

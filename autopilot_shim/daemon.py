@@ -31,13 +31,13 @@ from dataclasses import dataclass, field
 from autopilot_shim.commander import AttitudeTarget, OffboardSetpoint, Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.geofence import FenceCheck, Geofence, GeofenceParams
-from autopilot_shim.mav import Encoder, FastCodec, Parser, TlogWriter, mavlink
 from autopilot_shim.mission import MissionItem, MissionServer, to_targets
 from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
 from autopilot_shim.params import PARAMS, ParamError, ParamStore, load_params
 from autopilot_shim.quat import quat_yaw
-from autopilot_shim.signing import Auth, Signer, SigningKeyError, Verifier, load_key
 from autopilot_shim.telemetry import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamSet, Telemetry
+from wire.mav import Encoder, FastCodec, Parser, TlogWriter, mavlink
+from wire.signing import Auth, Signer, SigningKeyError, Verifier, load_key
 
 log = logging.getLogger("autopilot")
 

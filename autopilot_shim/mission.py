@@ -32,7 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from autopilot_shim.commander import speed_change_problem
-from autopilot_shim.mav import mavlink
+from wire.mav import mavlink
 
 M = mavlink
 EARTH_RADIUS_M = 6_371_000.0

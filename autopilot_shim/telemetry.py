@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 from autopilot_shim.flight import FlightCore
 from autopilot_shim.imu_integrator import ImuMark
-from autopilot_shim.mav import mavlink
 from autopilot_shim.quat import quat_to_euler
+from wire.mav import mavlink
 
 EARTH_RADIUS_M = 6_371_000.0
 UINT16_MAX = 65535

@@ -1,7 +1,7 @@
 """SITL flights: closed-loop real-time factor with and without the camera, and the
 end-to-end vision delay from frame exposure to the autopilot.
 
-``sitl run`` flights (``python -m sim.launcher run ... --isolated``), one after the other:
+``sitl run`` flights (``python -m sitl.launcher run ... --isolated``), one after the other:
 
 * ``mocap``: ``scenarios/hover_indoor.json --vision mocap --speed 0`` (lockstep);
 * ``camera``: the same with ``--vision camera`` (the sim renders frames, the companion
@@ -13,8 +13,8 @@ Real-time factor: each report's ``real_time_factor``, the best of ``repeats`` fl
 each (mocap and camera alternating); the figure is camera / mocap.
 
 Vision delay: the autopilot logs every packet it receives in ``flight.tlog`` with the time
-``TLOG_BASE_USEC + sim time`` (:class:`autopilot_shim.mav.TlogWriter`, base
-:data:`sim.launcher.TLOG_BASE_USEC`), and a VISION_POSITION_ESTIMATE's ``usec`` is its
+``TLOG_BASE_USEC + sim time`` (:class:`wire.mav.TlogWriter`, base
+:data:`sitl.launcher.TLOG_BASE_USEC`), and a VISION_POSITION_ESTIMATE's ``usec`` is its
 frame's exposure time on the sim clock, so arrival - ``usec`` is the delay from exposure to
 the autopilot, in sim time, per estimate. In lockstep (``--speed 0``) the companion is
 woken ``--camera-latency`` after each exposure, so that delay is the modelled latency by
@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from autopilot_shim.mav import Parser, mavlink
-from sim.launcher import TLOG_BASE_USEC
+from sitl.launcher import TLOG_BASE_USEC
+from wire.mav import Parser, mavlink
 
 ROOT = Path(__file__).resolve().parent.parent
 HOVER = ROOT / "scenarios" / "hover_indoor.json"
@@ -90,7 +90,7 @@ def sitl_run(scenario: Path, vision: str, speed: float, out: Path) -> dict[str, 
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    argv = [sys.executable, "-m", "sim.launcher", "run", "--scenario", str(scenario),
+    argv = [sys.executable, "-m", "sitl.launcher", "run", "--scenario", str(scenario),
             "--vision", vision, "--speed", f"{speed:g}", "--isolated", "--out", str(out)]
     if vision == "camera":
         argv += ["--camera-latency", f"{CAMERA_LATENCY_S:g}"]

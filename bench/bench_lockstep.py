@@ -23,7 +23,7 @@ STEPS = 20000
 
 
 def _responder(port: int, steps: int = STEPS) -> None:
-    from autopilot_shim.mav import Encoder, Parser, mavlink
+    from wire.mav import Encoder, Parser, mavlink
 
     s = socket.create_connection(("127.0.0.1", port))
     s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -48,8 +48,8 @@ def pingpong_rtf(steps: int = STEPS, blocks: int = 4) -> float:
     """Real-time factor of the transport-only lockstep baseline: ``steps`` 1 ms steps in
     ``blocks`` equal blocks, the fastest block counts (the CPU is shared). The two
     processes are pinned to different cores, as ``sitl run`` pins sim and autopilot."""
-    from sim.launcher import pin_lockstep_pair
-    from sim.mav import Encoder, Parser, mavlink
+    from sitl.launcher import pin_lockstep_pair
+    from wire.mav import Encoder, Parser, mavlink
 
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
@@ -96,7 +96,7 @@ def closed_loop_rtf() -> float:
     here = Path(__file__).parent
     with tempfile.TemporaryDirectory() as d:
         r = subprocess.run(
-            [sys.executable, "-m", "sim.launcher", "run", "--scenario",
+            [sys.executable, "-m", "sitl.launcher", "run", "--scenario",
              str(here / "short_hover.json"), "--speed", "0", "--isolated", "--out", d],
             capture_output=True, text=True, check=False)
         if r.returncode != 0:

@@ -6,7 +6,7 @@ ATTITUDE_QUATERNION, LOCAL_POSITION_NED, HIGHRES_IMU, VISION_POSITION_ESTIMATE,
 SET_POSITION_TARGET_LOCAL_NED, TIMESYNC; 8 senders' sequence numbers), cut into chunks of
 ``chunk_bytes`` as socket reads deliver them (the cuts fall inside packets).
 
-* subject: :class:`autopilot_shim.mav.Parser` ``feed(chunk)`` (frames cut by header,
+* subject: :class:`wire.mav.Parser` ``feed(chunk)`` (frames cut by header,
   pymavlink ``decode`` for CRC and unpacking);
 * baseline: pymavlink's plain ``MAVLink.parse_buffer(chunk)`` on a fresh ``MAVLink(None)``.
 
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 
-from autopilot_shim.mav import Encoder, Parser, mavlink
+from wire.mav import Encoder, Parser, mavlink
 
 CHUNK_SIZES = (512, 65536)
 

@@ -11,8 +11,8 @@ import statistics
 import time
 
 from autopilot_shim.flight import FlightCore, SensorInput
-from autopilot_shim.mav import Encoder, Parser, mavlink
 from autopilot_shim.params import ParamStore
+from wire.mav import Encoder, Parser, mavlink
 
 
 def _flying_core() -> FlightCore:

@@ -37,10 +37,10 @@ import numpy as np
 from companion.alignment import MapAlignment, quat_to_rot, rot_to_euler
 from companion.init_procedure import InitAction, InitParams, InitPhase, InitProcedure
 from companion.navigator import Navigator, Setpoint, Waypoint
-from companion.protocol import VS_QUAL_CODES, VS_STATE_CODES
 from companion.scale_ekf import ScaleEkf, ScaleEkfParams, ScaleEkfState, vertical_accel_up_mps2
 from vision.camera import R_BODY_CAM, CameraModel
 from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality, TrackResult
+from wire.vio import VS_QUAL_CODES, VS_STATE_CODES
 
 NAN = float("nan")
 Vec3 = tuple[float, float, float]
@@ -716,7 +716,7 @@ class CompanionCore:
         return (len(ft) - 1) / ((ft[-1] - ft[0]) * 1e-6)
 
     def named_values(self) -> dict[str, float]:
-        """The NAMED_VALUE_FLOAT status of :mod:`companion.protocol`."""
+        """The NAMED_VALUE_FLOAT status of :mod:`wire.vio`."""
         tr = self.last_track
         st = self.ekf.state()
         state = self.tracker.state.value

@@ -5,7 +5,7 @@ Links:
 - MAVLink over UDP with the autopilot's onboard link (``--bind``, default 127.0.0.1:14540,
   the port PX4 SITL sends its onboard stream to; ``--autopilot``, default 127.0.0.1:14580).
   In: HIGHRES_IMU, ATTITUDE_QUATERNION, SCALED_PRESSURE, LOCAL_POSITION_NED, HEARTBEAT,
-  commands and missions for component 197 (:mod:`companion.protocol`), TIMESYNC.
+  commands and missions for component 197 (:mod:`wire.vio`), TIMESYNC.
   Out: VISION_POSITION_ESTIMATE, SET_POSITION_TARGET_LOCAL_NED, the OFFBOARD mode request,
   COMMAND_ACK, STATUSTEXT, NAMED_VALUE_FLOAT status, HEARTBEAT (component 197), the mission
   protocol's answers (:mod:`companion.mission_server`) and MISSION_ITEM_REACHED.
@@ -50,7 +50,9 @@ from companion.frames import FrameSource, VideoCaptureSource, ZenohFrameSource
 from companion.init_procedure import InitParams
 from companion.mission_server import MissionServer, reached_msg
 from companion.navigator import Setpoint, Waypoint
-from companion.protocol import (
+from companion.timesync import TimeSync
+from vision.camera import CalibrationError, CameraModel, default_calibration_path
+from wire.vio import (
     MAV_CMD_VSLAM_INIT,
     MAV_CMD_VSLAM_RESET,
     MAV_COMP_ID_VIO,
@@ -58,8 +60,6 @@ from companion.protocol import (
     VS_QUAL_CODES,
     VS_STATE_CODES,
 )
-from companion.timesync import TimeSync
-from vision.camera import CalibrationError, CameraModel, default_calibration_path
 
 log = logging.getLogger("companion")
 
@@ -171,7 +171,7 @@ class CompanionDaemon:
         scale, scale_var = ((st.scale, st.scale_var) if self.core.p.scale_mode == "ekf"
                             else self.core.ratio_scale)
         # plain floats: numpy scalars and ints would cost more per row than the soak's
-        # allowance for this recorder (sim.faults.record_mib_per_min) and hide a leak
+        # allowance for this recorder (sitl.faults.record_mib_per_min) and hide a leak
         self.records.append([float(x) for x in (
             out.time_usec, VS_STATE_CODES[tr.state.value], VS_QUAL_CODES[tr.quality.value],
             *tr.position_map, scale, scale_var, st.bias_m, st.bias_var,

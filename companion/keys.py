@@ -1,7 +1,7 @@
 """Every Zenoh key the companion uses, its payload schema, and the shared Zenoh flags.
 
 This module is the companion's public Zenoh contract: ground tools (``gcs_cli``) import it;
-of the companion it imports only the other contract module, :mod:`companion.protocol`
+of the companion it imports only the other contract module, :mod:`wire.vio`
 (the VSLAM state and quality names are the same on MAVLink and Zenoh).
 
 Keys (``<sysid>`` is the vehicle's MAVLink system id, 1..255)
@@ -85,7 +85,7 @@ import zenoh
 from jsonschema import Draft202012Validator
 from jsonschema.exceptions import best_match
 
-from companion.protocol import VS_QUAL_CODES, VS_STATE_CODES
+from wire.vio import VS_QUAL_CODES, VS_STATE_CODES
 
 #: Version of every payload below (the ``"schema"`` field).
 SCHEMA_VERSION = 1
@@ -100,9 +100,9 @@ DEFAULT_RATES_HZ: dict[str, float] = {
 
 #: ``landed_state`` values (MAVLink MAV_LANDED_STATE order: 0..4).
 LANDED_STATES: tuple[str, ...] = ("unknown", "on_ground", "in_air", "taking_off", "landing")
-#: ``vslam.state`` values (VS_STATE codes 0..3 of :mod:`companion.protocol`).
+#: ``vslam.state`` values (VS_STATE codes 0..3 of :mod:`wire.vio`).
 VSLAM_STATES: tuple[str, ...] = tuple(sorted(VS_STATE_CODES, key=VS_STATE_CODES.__getitem__))
-#: ``vslam.quality`` values (VS_QUAL codes 0..2 of :mod:`companion.protocol`); or null.
+#: ``vslam.quality`` values (VS_QUAL codes 0..2 of :mod:`wire.vio`); or null.
 VSLAM_QUALITIES: tuple[str, ...] = tuple(sorted(VS_QUAL_CODES, key=VS_QUAL_CODES.__getitem__))
 #: Command reply results (MAV_RESULT's meanings, lower case).
 REPLY_RESULTS: tuple[str, ...] = (

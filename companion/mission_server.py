@@ -1,7 +1,7 @@
 """The companion's side of the MAVLink mission protocol (component 197, no I/O).
 
 Ground stations upload, download and clear the companion's waypoints with the INT mission
-protocol addressed to ``target_component`` 197 (:mod:`companion.protocol`), reaching it
+protocol addressed to ``target_component`` 197 (:mod:`wire.vio`), reaching it
 through the autopilot's forwarding:
 
 - upload: MISSION_COUNT -> MISSION_REQUEST_INT (seq 0..n-1) -> MISSION_ITEM_INT ... ->

@@ -74,7 +74,7 @@ services:
   mocap:
     <<: *monoflight
     profiles: ["mocap"]
-    command: ["python", "-m", "sim.mocap", "--sync", "sim:4561",
+    command: ["python", "-m", "sitl.mocap", "--sync", "sim:4561",
               "--autopilot", "autopilot_shim:14580"]
     depends_on: [sim, autopilot_shim]
 

@@ -29,7 +29,6 @@ from typing import Any
 from gcs_cli import plan
 from gcs_cli.dashboard import add_dashboard_parser
 from gcs_cli.log_cli import add_log_parser
-from gcs_cli.px4_modes import ALIASES, mode_names
 from gcs_cli.vehicle import (
     MAV_COMP_ID_VIO,
     SIGNING_KEY_ENV,
@@ -46,6 +45,7 @@ from gcs_cli.vehicle import (
     VslamStatus,
     load_signing_key,
 )
+from wire.px4_modes import ALIASES, mode_names
 
 EXIT_OK = 0
 EXIT_REFUSED = 1

@@ -1,6 +1,6 @@
 """Flight-log analysis (pure): the paper's Table I and Fig. 6-10 figures from a tlog.
 
-Input is the list of decoded records of :mod:`gcs_cli.tlog`; nothing here does I/O.
+Input is the list of decoded records of :mod:`wire.tlog`; nothing here does I/O.
 
 Clock: every series is on the vehicle's boot clock [s] (``time_boot_ms`` of the
 autopilot's messages). The tlog's own record time [us] is mapped onto it by the median
@@ -15,11 +15,11 @@ first sample). A latitude step of 1e-7 deg is 11 mm; to recover millimetres the
 quantised horizontal position is fused with the integrated velocity (complementary
 filter, :data:`TRUTH_FUSION_WINDOW_S`).
 
-Hover phases use the definition of ``sim/report.py``: the hover window of a
+Hover phases use the definition of ``sitl/report.py``: the hover window of a
 constant-setpoint segment starts ``settle_s`` after the take-off (or the setpoint step)
 that began it and ends at the landing command (or the next setpoint step). Disturbances
 are found in the error signal (the log does not say when the vehicle was pushed); peak,
-settling time and overshoot follow ``sim/report.py``'s definitions from the detected
+settling time and overshoot follow ``sitl/report.py``'s definitions from the detected
 onset, and the response windows are left out of the hover RMS as report.py does.
 """
 
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_cli.tlog import TlogRecord, mavlink
+from wire.tlog import TlogRecord, mavlink
 
 __all__ = [
     "WANTED_TYPES", "Series", "Event", "Vision", "FlightLog", "HoverPhase", "Disturbance",
@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 AXES = ("x", "y", "z")
-# The definitions shared with sim/report.py.
+# The definitions shared with sitl/report.py.
 RECOVERY_S = 6.0
 SETTLE_BAND_M = 0.05
 OVERSHOOT_WINDOW_S = 1.5
@@ -152,7 +152,7 @@ class FlightLog:
 
 @dataclass(frozen=True)
 class Disturbance:
-    """One response to a disturbance (definitions of sim/report.py from the onset)."""
+    """One response to a disturbance (definitions of sitl/report.py from the onset)."""
 
     t_s: float  # detected onset, boot clock [s]
     t_from_hover_start_s: float
@@ -711,7 +711,7 @@ def _disturbances(t: np.ndarray, err: np.ndarray, a_s: float, b_s: float
 
 def _response(t: np.ndarray, err: np.ndarray, t0: float, t_end: float, axis: int
               ) -> tuple[float, float, float, dict[str, float], int] | None:
-    """Peak, settle time, overshoot (sim/report.py's definitions) from ``t0``."""
+    """Peak, settle time, overshoot (sitl/report.py's definitions) from ``t0``."""
     pre = (t >= t0 - 1.0) & (t < t0)
     win = (t >= t0) & (t < t_end)
     e = err[:, axis]

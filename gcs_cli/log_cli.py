@@ -1,7 +1,7 @@
 """``gcs log analyze FILE [--plots DIR] [--json]``: the shell around the log analysis.
 
 FILE is a MAVLink tlog or a PX4 ULog, told apart by content (the ULog magic bytes), not
-by the suffix. A tlog is read by :mod:`gcs_cli.tlog` and analysed by
+by the suffix. A tlog is read by :mod:`wire.tlog` and analysed by
 :mod:`gcs_cli.log_analysis`; a ULog by :mod:`gcs_cli.ulog_analysis` (pyulog). The figures
 are drawn by :mod:`gcs_cli.plots`; the output is a rich table or JSON. User errors
 (missing or unreadable file, no MAVLink in it, a cut-off or corrupt ULog, an impossible
@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from gcs_cli.log_analysis import DEFAULT_SETTLE_S, WANTED_TYPES, analyze, extract
-from gcs_cli.tlog import TlogData, TlogError, read_tlog
 from gcs_cli.ulog_analysis import UlogError, analyze_ulog, is_ulog
 from gcs_cli.vision_delay import TLOG_TYPES, from_tlog
+from wire.tlog import TlogData, TlogError, read_tlog
 
 __all__ = ["add_log_parser", "run_log_analyze", "analyze_file"]
 

@@ -38,7 +38,9 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from companion.protocol import (  # noqa: E402
+from gcs_cli import plan  # noqa: E402
+from wire.px4_modes import custom_mode_of, mode_name  # noqa: E402
+from wire.vio import (  # noqa: E402
     MAV_CMD_VSLAM_INIT,
     MAV_CMD_VSLAM_RESET,
     MAV_COMP_ID_VIO,
@@ -46,8 +48,6 @@ from companion.protocol import (  # noqa: E402
     VS_QUAL_CODES,
     VS_STATE_CODES,
 )
-from gcs_cli import plan  # noqa: E402
-from gcs_cli.px4_modes import custom_mode_of, mode_name  # noqa: E402
 
 M = mavutil.mavlink
 GCS_SYSID = 255
@@ -519,7 +519,7 @@ class VslamStatus:
 
     @staticmethod
     def of(named: dict[str, NamedValue]) -> VslamStatus:
-        """From the NAMED_VALUE_FLOATs seen (names as in companion.protocol)."""
+        """From the NAMED_VALUE_FLOATs seen (names as in wire.vio)."""
         def g(k: str) -> float:
             return named[k].value if k in named else math.nan
 

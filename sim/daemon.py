@@ -51,10 +51,10 @@ import numpy as np
 
 from sim.airframe import load_airframe
 from sim.config import ConfigError
-from sim.mav import Encoder, FastCodec, Parser, mavlink
 from sim.plant import Truth
 from sim.scenario import Scenario, load_scenario
 from sim.simulation import Simulation
+from wire.mav import Encoder, FastCodec, Parser, mavlink
 
 log = logging.getLogger("sim")
 

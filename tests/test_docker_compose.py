@@ -202,8 +202,8 @@ def test_files_the_commands_name_are_in_the_image():
 def test_the_containerised_autopilot_gets_the_airframe_that_sitl_up_gives_it(monkeypatch):
     from autopilot_shim.params import load_params
     from sim.airframe import autopilot_params, load_airframe
-    from sim.launcher import home_params
     from sim.scenario import Scenario
+    from sitl.launcher import home_params
 
     sc = Scenario(name="interactive", takeoff_alt_m=1.4, hover_s=1.0)  # as `sitl up`
     want = {**autopilot_params(load_airframe(ROOT / sc.airframe)), **home_params(sc)}

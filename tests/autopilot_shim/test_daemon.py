@@ -10,8 +10,8 @@ import pytest
 
 from autopilot_shim.daemon import ShimDaemon
 from autopilot_shim.flight import FlightCore
-from autopilot_shim.mav import Encoder, Parser, mavlink
 from autopilot_shim.params import ParamStore
+from wire.mav import Encoder, Parser, mavlink
 
 
 def free_udp():

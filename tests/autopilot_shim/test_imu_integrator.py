@@ -8,9 +8,9 @@ from hypothesis import strategies as st
 
 from autopilot_shim.flight import FlightCore, SensorInput
 from autopilot_shim.imu_integrator import ImuIntegrator
-from autopilot_shim.mav import mavlink
 from autopilot_shim.params import ParamStore
 from autopilot_shim.telemetry import Telemetry
+from wire.mav import mavlink
 
 HIGHRES = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 

@@ -12,8 +12,8 @@ from autopilot_shim.commander import (
     MainMode,
     Result,
 )
-from autopilot_shim.mav import mavlink as M
 from autopilot_shim.mission import MissionItem, MissionServer, check_item, to_targets
+from wire.mav import mavlink as M
 
 HOME = (47.397742, 8.545594, 488.0)
 GCS = (255, 190)

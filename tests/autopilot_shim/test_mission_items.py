@@ -14,7 +14,6 @@ import pytest
 
 from autopilot_shim.commander import AutoSubMode, EstimateStatus, MainMode, Result
 from autopilot_shim.flight import FlightCore
-from autopilot_shim.mav import mavlink as M
 from autopilot_shim.mission import (
     IGNORED_COMMANDS,
     MissionItem,
@@ -23,6 +22,7 @@ from autopilot_shim.mission import (
     to_targets,
 )
 from autopilot_shim.params import ParamStore
+from wire.mav import mavlink as M
 
 NAN = math.nan
 HOME = (47.397742, 8.545594, 488.0)

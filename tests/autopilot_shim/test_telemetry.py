@@ -3,9 +3,9 @@
 import pytest
 
 from autopilot_shim.flight import FlightCore
-from autopilot_shim.mav import mavlink
 from autopilot_shim.params import ParamStore
 from autopilot_shim.telemetry import Battery, StreamSet, Telemetry
+from wire.mav import mavlink
 
 HB = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 ATT = mavlink.MAVLINK_MSG_ID_ATTITUDE

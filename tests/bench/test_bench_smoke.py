@@ -11,7 +11,6 @@ import math
 import numpy as np
 import pytest
 
-from autopilot_shim.mav import Encoder, Parser, TlogWriter, mavlink
 from bench import __main__ as bench_main
 from bench import (
     bench_flights,
@@ -23,8 +22,9 @@ from bench import (
     bench_zenoh,
 )
 from sim.airframe import load_airframe
-from sim.launcher import VSLAM_INIT_AFTER_S
 from sim.scenario import load_scenario
+from sitl.launcher import VSLAM_INIT_AFTER_S
+from wire.mav import Encoder, Parser, TlogWriter, mavlink
 
 
 def finite_positive(figs, *names):
@@ -216,7 +216,7 @@ def test_a_failed_flight_raises_with_the_launchers_reason(tmp_path):
 
 def test_short_camera_scenario_hovers_after_vslam_initialisation():
     sc = load_scenario(bench_flights.SHORT_CAMERA)
-    camera_init_s = 6.0  # sim.launcher.CAMERA_INIT_S, added by camera runs
+    camera_init_s = 6.0  # sitl.launcher.CAMERA_INIT_S, added by camera runs
     sc = sc.with_overrides(init_s=camera_init_s)
     assert sc.hover_start_s > sc.takeoff_at_s + VSLAM_INIT_AFTER_S
     assert sc.hover_s >= 5.0

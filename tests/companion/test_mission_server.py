@@ -19,8 +19,8 @@ from companion.core import FrameOutput
 from companion.daemon import CompanionDaemon, build_parser
 from companion.mission_server import MAX_RETRIES, RETRY_S, MissionServer, waypoint_of_item
 from companion.navigator import Waypoint
-from companion.protocol import MAV_COMP_ID_VIO
 from vision.camera import CameraModel, default_calibration_path
+from wire.vio import MAV_COMP_ID_VIO
 
 M = mavlink
 GCS = (255, 190)

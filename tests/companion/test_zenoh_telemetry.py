@@ -198,7 +198,7 @@ def test_a_bad_payload_is_rejected_with_a_message_naming_the_field(topic, change
 
 
 def test_vslam_state_and_quality_names_are_the_mavlink_contracts():
-    from companion.protocol import VS_QUAL_CODES, VS_STATE_CODES
+    from wire.vio import VS_QUAL_CODES, VS_STATE_CODES
     assert [VS_STATE_CODES[s] for s in keys.VSLAM_STATES] == [0, 1, 2, 3]
     assert [VS_QUAL_CODES[q] for q in keys.VSLAM_QUALITIES] == [0, 1, 2]
 

@@ -24,8 +24,8 @@ import atheris
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 with atheris.instrument_imports(include=["autopilot_shim"]):
-    from autopilot_shim.mav import mavlink
     from tests.fuzz.harness import Autopilot
+    from wire.mav import mavlink
 
 from fastcrc import crc16  # noqa: E402
 

@@ -19,8 +19,8 @@ from __future__ import annotations
 import random
 import struct
 
-from autopilot_shim.mav import Encoder, mavlink
 from tests.fuzz.strategies import ALL, COMMANDS, INT_RANGES, PARAM_NAMES, SPECIAL_FLOATS
+from wire.mav import Encoder, mavlink
 
 M = mavlink
 

@@ -13,9 +13,9 @@ import socket
 
 from autopilot_shim.daemon import ShimDaemon
 from autopilot_shim.flight import FlightCore
-from autopilot_shim.mav import mavlink
 from autopilot_shim.mission import check_item
 from autopilot_shim.params import PARAMS, ParamStore
+from wire.mav import mavlink
 
 M = mavlink
 

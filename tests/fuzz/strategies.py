@@ -10,7 +10,7 @@ import struct
 
 from hypothesis import strategies as st
 
-from autopilot_shim.mav import Encoder, mavlink
+from wire.mav import Encoder, mavlink
 
 M = mavlink
 

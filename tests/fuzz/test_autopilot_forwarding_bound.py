@@ -16,9 +16,9 @@ import socket
 import pytest
 
 from autopilot_shim.daemon import FORWARD_BURST_B, FORWARD_RATE_BPS
-from autopilot_shim.mav import Encoder, Parser, mavlink
 from tests.fuzz.flood import Flood
 from tests.fuzz.harness import Autopilot
+from wire.mav import Encoder, Parser, mavlink
 
 M = mavlink
 

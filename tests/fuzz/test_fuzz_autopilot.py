@@ -18,11 +18,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from autopilot_shim.mav import mavlink
 from tests.fuzz.conftest import fuzz_settings
 from tests.fuzz.harness import Autopilot
 from tests.fuzz.strategies import BREAKS, FOCUS, break_frame, datagrams, messages, pack
 from tests.security.rig import Rig
+from wire.mav import mavlink
 
 M = mavlink
 KEY = bytes(range(32))

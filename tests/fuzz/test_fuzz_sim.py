@@ -21,11 +21,11 @@ from hypothesis import strategies as st
 
 from sim.airframe import load_airframe
 from sim.daemon import SimDaemon
-from sim.mav import Encoder, Parser, mavlink
 from sim.scenario import Scenario
 from sim.simulation import Simulation
 from tests.fuzz.conftest import fuzz_settings
 from tests.fuzz.strategies import BREAKS, break_frame, datagrams, hostile_floats, messages, pack
+from wire.mav import Encoder, Parser, mavlink
 
 M = mavlink
 ROOT = Path(__file__).resolve().parents[2]

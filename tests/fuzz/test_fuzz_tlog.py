@@ -13,10 +13,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from gcs_cli.log_cli import analyze_file
-from gcs_cli.tlog import TlogError
 from tests.fuzz.conftest import fuzz_settings
 from tests.fuzz.strategies import message_of
 from tests.gcs_cli import tlog_fixtures as fx
+from wire.tlog import TlogError
 
 M = fx.mavlink
 HOSTILE_TYPES = [M.MAVLink_heartbeat_message, M.MAVLink_extended_sys_state_message,

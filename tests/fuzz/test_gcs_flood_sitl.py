@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot_shim.mav import Encoder, Parser, mavlink
 from tests.fuzz.flood import Flood
-from tests.sim.sitl_up import UP_LINE
+from tests.sitl.sitl_up import UP_LINE
+from wire.mav import Encoder, Parser, mavlink
 
 M = mavlink
 FLOOD_MESSAGES = 20_000
@@ -118,7 +118,7 @@ class Gcs:
 
 
 def start_up(out: Path, vision: str) -> tuple[subprocess.Popen[str], int]:
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "up", "--isolated",
                              "--speed", "1", "--vision", vision, "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stderr is not None

@@ -45,7 +45,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from gcs_cli import cli, plan  # noqa: E402
-from gcs_cli.px4_modes import mode_name  # noqa: E402
+from wire.px4_modes import mode_name  # noqa: E402
 
 UP_LINE = re.compile(
     r"GCS link: udp 127\.0\.0\.1:(\d+) sends to (\d+); onboard/API link: udp "
@@ -195,7 +195,7 @@ def start_up(out: Path, timeout_s: float = 120.0) -> tuple[subprocess.Popen[byte
     """`sitl up --vision camera --isolated --speed 0`, once it printed its ports."""
     err = out / "sitl_up.err"
     with open(err, "wb") as f:
-        proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--vision",
+        proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "up", "--vision",
                                  "camera", "--isolated", "--speed", "0", "--out", str(out)],
                                 stdout=subprocess.DEVNULL, stderr=f)
     deadline = time.monotonic() + timeout_s

@@ -26,10 +26,10 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from companion import protocol  # noqa: E402
 from gcs_cli import plan  # noqa: E402
-from gcs_cli.px4_modes import mode_name  # noqa: E402
-from tests.sim.sitl_up import start_up  # noqa: E402
+from tests.sitl.sitl_up import start_up  # noqa: E402
+from wire import vio as protocol  # noqa: E402
+from wire.px4_modes import mode_name  # noqa: E402
 
 M = mavutil.mavlink
 
@@ -103,7 +103,7 @@ class Listener:
 
 class FakeCompanion:
     """Stands in for the companion (component 197) on the onboard link: answers the VSLAM
-    commands of companion.protocol with COMMAND_ACK (and a STATUSTEXT when it denies),
+    commands of wire.vio with COMMAND_ACK (and a STATUSTEXT when it denies),
     sends VS_STATE/VS_QUAL/... as NAMED_VALUE_FLOAT at 4 Hz, and keeps a mission (INT
     protocol, local NED waypoints)."""
 

@@ -32,8 +32,8 @@ from gcs_cli.plots import (
     fig_scale_ekf,
     write_plots,
 )
-from gcs_cli.tlog import parse_tlog, read_tlog
 from tests.gcs_cli import tlog_fixtures as fx
+from wire.tlog import parse_tlog, read_tlog
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -480,7 +480,7 @@ def test_cli_asking_for_truth_that_is_not_logged_is_one_line(tmp_path, capsys):
 @pytest.fixture(scope="session")
 def hover_indoor_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("la_hover") / "run"
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "run", "--scenario",
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "run", "--scenario",
                         str(REPO / "scenarios" / "hover_indoor.json"), "--vision", "mocap",
                         "--speed", "0", "--isolated", "--out", str(out)],
                        capture_output=True, text=True, timeout=300, cwd=REPO)

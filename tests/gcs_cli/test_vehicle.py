@@ -17,10 +17,10 @@ from hypothesis import strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from companion import protocol  # noqa: E402
 from gcs_cli import plan, vehicle  # noqa: E402
 from gcs_cli.cli import EXIT_TIMEOUT, EXIT_USAGE, jsonable, main  # noqa: E402
-from gcs_cli.px4_modes import ALIASES, custom_mode_of, mode_name, mode_names  # noqa: E402
+from wire import vio as protocol  # noqa: E402
+from wire.px4_modes import ALIASES, custom_mode_of, mode_name, mode_names  # noqa: E402
 
 M = mavutil.mavlink
 

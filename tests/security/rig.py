@@ -13,9 +13,9 @@ import time
 
 from autopilot_shim.daemon import ShimDaemon
 from autopilot_shim.flight import FlightCore
-from autopilot_shim.mav import Encoder, Parser, mavlink
 from autopilot_shim.params import ParamStore
 from tests.autopilot_shim.test_daemon import FakeSim, free_udp
+from wire.mav import Encoder, Parser, mavlink
 
 M = mavlink
 

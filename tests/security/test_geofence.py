@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopilot_shim.geofence import Geofence, GeofenceParams
-from autopilot_shim.mav import mavlink
 from autopilot_shim.mission import EARTH_RADIUS_M, MissionItem
 from tests.security.rig import Rig
+from wire.mav import mavlink
 
 M = mavlink
 NAN = math.nan

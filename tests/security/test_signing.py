@@ -16,8 +16,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopilot_shim import daemon as shim_daemon
-from autopilot_shim.mav import Encoder, mavlink
-from autopilot_shim.signing import (
+from tests.security.rig import Rig
+from wire.mav import Encoder, mavlink
+from wire.signing import (
     KEY_ENV,
     NEW_STREAM_WINDOW,
     Auth,
@@ -28,7 +29,6 @@ from autopilot_shim.signing import (
     parse_key,
     timestamp_of,
 )
-from tests.security.rig import Rig
 
 M = mavlink
 KEY = bytes(range(1, 33))

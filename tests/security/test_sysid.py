@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from autopilot_shim.mav import mavlink
 from tests.security.rig import Rig
+from wire.mav import mavlink
 
 M = mavlink
 NAN = math.nan

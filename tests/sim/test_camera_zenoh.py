@@ -9,9 +9,9 @@ import time
 
 import zenoh
 
-from autopilot_shim.mav import Encoder, Parser, mavlink
 from sim.camera import CameraFrame
 from sim.keys import camera_frame_key, zenoh_config
+from wire.mav import Encoder, Parser, mavlink
 
 
 def free_tcp():

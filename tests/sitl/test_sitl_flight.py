@@ -29,7 +29,7 @@ def fly(tmp_path, name, seed=None):
     sc = tmp_path / "scenario.json"
     sc.write_text(json.dumps(SCENARIO))
     out = tmp_path / name
-    argv = [sys.executable, "-m", "sim.launcher", "run", "--scenario", str(sc), "--vision",
+    argv = [sys.executable, "-m", "sitl.launcher", "run", "--scenario", str(sc), "--vision",
             "mocap", "--speed", "0", "--isolated", "--out", str(out)]
     if seed is not None:
         argv += ["--seed", str(seed)]

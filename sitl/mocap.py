@@ -1,4 +1,4 @@
-"""``python -m sim.mocap``: a motion-capture-style position source for the autopilot.
+"""``python -m sitl.mocap``: a motion-capture-style position source for the autopilot.
 
 Stands in for the camera pipeline until it exists: it samples the sim's ground truth at
 ``--rate-hz`` (default 10 Hz), adds seeded white noise (default 1 cm) and hands the
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.mav import Encoder, Parser, mavlink
+from wire.mav import Encoder, Parser, mavlink
 
 MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197
 #: TIMESYNC's message id as it stands in a MAVLink 2 header (bytes 7-9, little-endian): a
@@ -79,8 +79,8 @@ class MocapSource:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``python -m sim.mocap``."""
-    p = argparse.ArgumentParser(prog="python -m sim.mocap", description=__doc__.split("\n")[0])
+    """Entry point of ``python -m sitl.mocap``."""
+    p = argparse.ArgumentParser(prog="python -m sitl.mocap", description=__doc__.split("\n")[0])
     p.add_argument("--rate-hz", type=float, default=10.0)
     p.add_argument("--noise-m", type=float, default=0.01)
     p.add_argument("--latency", type=float, default=0.05, help="capture to delivery [s]")

@@ -21,7 +21,7 @@ def _scenario(tmp_path):
 def test_a_failing_child_is_reported_with_its_error_and_nothing_is_left_running(tmp_path):
     bad = tmp_path / "bad_params.json"
     bad.write_text(json.dumps({"MPC_XY_P": -4}))
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "run", "--scenario",
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "run", "--scenario",
                         str(_scenario(tmp_path)), "--isolated", "--params", str(bad),
                         "--out", str(tmp_path / "out")], capture_output=True, text=True,
                        timeout=120)
@@ -34,7 +34,7 @@ def test_a_failing_child_is_reported_with_its_error_and_nothing_is_left_running(
 def test_invalid_scenario_is_one_clear_line(tmp_path):
     p = tmp_path / "s.json"
     p.write_text(json.dumps({**SCENARIO, "hover_s": -1}))
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "run", "--scenario", str(p),
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "run", "--scenario", str(p),
                         "--out", str(tmp_path / "o")], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2
@@ -43,7 +43,7 @@ def test_invalid_scenario_is_one_clear_line(tmp_path):
 
 
 def test_ctrl_c_stops_every_process(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "run", "--scenario",
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "run", "--scenario",
                              str(_scenario(tmp_path)), "--isolated", "--speed", "1",
                              "--out", str(tmp_path / "out")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -63,7 +63,7 @@ def test_ctrl_c_stops_every_process(tmp_path):
 
 
 def test_sigterm_stops_every_process_too(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "up", "--isolated",
                              "--speed", "1", "--out", str(tmp_path / "up")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stderr is not None

@@ -24,7 +24,7 @@ class UpPorts:
 
 def start_up(out, speed=1.0):
     """Popen of `sitl up` and its ports, once every child runs; fails with its output."""
-    proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--isolated",
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "up", "--isolated",
                              "--speed", str(speed), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stderr.readline()

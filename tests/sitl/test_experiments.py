@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from sim import experiments as ex
-from sim.launcher import build_parser
+from sitl import experiments as ex
+from sitl.launcher import build_parser
 
 PAPER_XY_INDOOR = ex.PAPER_TABLE1["indoor"]["xy"]
 
@@ -216,7 +216,7 @@ def test_a_runner_exception_is_a_failed_flight(tmp_path):
 
 
 def test_unknown_experiment_is_a_usage_error(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "experiments", "--out",
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "experiments", "--out",
                         str(tmp_path), "--only", "table9"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2
@@ -228,7 +228,7 @@ def test_unknown_experiment_is_a_usage_error(tmp_path):
 def test_quick_flights_fill_table1(tmp_path):
     """The flight part, smoke-sized: `sitl experiments --quick --only table1,fig6` (two
     short camera hovers side by side, about 1.5 min on two cores)."""
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "experiments", "--out",
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "experiments", "--out",
                         str(tmp_path), "--quick", "--only", "table1,fig6"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -21,12 +21,12 @@ import threading
 
 import pytest
 
-from sim import link_proxy, mocap
 from sim.airframe import load_airframe
 from sim.daemon import SimDaemon, SimError, SyncTimeout
-from sim.mav import Encoder, Parser, mavlink
 from sim.scenario import scenario_from_dict
 from sim.simulation import Simulation
+from sitl import link_proxy, mocap
+from wire.mav import Encoder, Parser, mavlink
 
 M = mavlink
 

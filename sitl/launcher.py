@@ -26,16 +26,16 @@ from typing import IO, Any
 
 from sim.airframe import autopilot_params, load_airframe
 from sim.config import ConfigError, read_json
-from sim.experiments import add_experiments_parser, run_experiments
-from sim.mav import Encoder, Parser, mavlink
-from sim.report import build_report
 from sim.scenario import Scenario, load_scenario
+from sitl.experiments import add_experiments_parser, run_experiments
+from sitl.report import build_report
 from vision.camera import default_calibration_path
+from wire.mav import Encoder, Parser, mavlink
 
 TLOG_BASE_USEC = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: fixed, so logs repeat
 DEFAULT_CALIB = default_calibration_path()
 PX4_ALTCTL = 2
-# The companion's MAVLink contract (companion/protocol.py), repeated here so that the sim
+# The companion's MAVLink contract (wire/vio.py), repeated here so that the sim
 # does not import the companion: VSLAM init to component 197.
 MAV_COMP_ID_VIO = 197
 MAV_CMD_VSLAM_INIT = 31010
@@ -421,7 +421,7 @@ def start_stack(sc: Scenario, params: dict[str, float], ports: Ports, out: Path,
         comp.wait_line("companion: ready", 60)
         return sim, ap
     children.append(Child("mocap", [
-        py, "-m", "sim.mocap", "--seed", str(sc.seed + 7919),
+        py, "-m", "sitl.mocap", "--seed", str(sc.seed + 7919),
         "--sync", f"127.0.0.1:{ports.sync}", "--autopilot",
         f"127.0.0.1:{ports.onboard_bind}", *opt.mocap_extra], out / "mocap.log"))
     return sim, ap
@@ -609,7 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--no-router", action="store_true",
                    help="with --vision camera: do not start zenohd even when installed")
     add_experiments_parser(sub)
-    from sim import faults  # imports this module: loaded once it is complete
+    from sitl import faults  # imports this module: loaded once it is complete
 
     faults.add_parser(sub)
     return p
@@ -632,7 +632,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "experiments":
         return run_experiments(args)
     if args.cmd == "faults":
-        from sim import faults
+        from sitl import faults
 
         return faults.main(args)
     return 2

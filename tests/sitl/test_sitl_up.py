@@ -13,7 +13,7 @@ import psutil
 import pytest
 from pymavlink import mavutil
 
-from tests.sim.sitl_up import start_up
+from tests.sitl.sitl_up import start_up
 
 
 @pytest.fixture

@@ -2,7 +2,7 @@
 
 import pytest
 
-from gcs_cli.px4_modes import mode_name
+from wire.px4_modes import mode_name
 
 
 @pytest.mark.parametrize("main, sub, name", [

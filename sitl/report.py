@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from sim.mav import mavlink
 from sim.scenario import FAULT_KINDS, FORCE_KINDS, Scenario
+from wire.mav import mavlink
 
 AXES = ("x", "y", "z")
 RECOVERY_S = 6.0  # after a disturbance ends, this long is response, not hover

@@ -272,7 +272,7 @@ def fly(spec: RunSpec, runs_dir: Path, timeout_s: float = RUN_TIMEOUT_S) -> RunR
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("report.json",):
         (out / stale).unlink(missing_ok=True)
-    argv = [sys.executable, "-m", "sim.launcher", *spec.argv(out)]
+    argv = [sys.executable, "-m", "sitl.launcher", *spec.argv(out)]
     t0 = time.monotonic()
     timed_out = False
     with open(out / "sitl.stdout", "wb") as so, open(out / "sitl.stderr", "wb") as se:
@@ -655,7 +655,7 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
           "the companion's VSLAM and scale EKF, the autopilot's observer and NDI controller, in "
           "lockstep): the same seed gives the same numbers. RMS is of the true position "
           "(expressed in the VSLAM frame) against the command over the hover phase, disturbance "
-          "responses left out, gusts left in (`sim/report.py`). Means and spreads (sample "
+          "responses left out, gusts left in (`sitl/report.py`). Means and spreads (sample "
           "standard deviation) are over the flights that counted; a flight that crashed, "
           "failed or timed out is listed with its reason and not counted.", ""]
     # Table I
@@ -830,7 +830,7 @@ def results_markdown(summary: dict[str, Any], results: Sequence[RunResult],
               "Peak: the largest deviation along the pushed axis from the pre-push mean; "
               "settled: when it last leaves max(5 cm, 10 % of the peak); overshoot: the "
               "far-side excursion after the first return through the setpoint "
-              f"(`sim/report.py`). The paper: z pushes deflected it less than "
+              f"(`sitl/report.py`). The paper: z pushes deflected it less than "
               f"{PAPER_Z_DEFLECTION_M * 100:.0f} cm; returns \"with almost no overshoot\".", "",
               "| scenario | seed | status | at [s] | axis | force [N] x duration [s] | peak [m] | "
               "settled after [s] | overshoot [m] (ratio) | command |",
@@ -1021,7 +1021,7 @@ def plot_fig7(results: Sequence[RunResult], path: Path) -> bool:
 def disturbance_trace(r: RunResult) -> tuple[np.ndarray, np.ndarray] | None:
     """Time since the hover start [s] and the deviation [m] (N, 3, true position in the VSLAM
     frame minus the command) of a run, as its report measured them; None without records."""
-    from sim.report import read_setpoints
+    from sitl.report import read_setpoints
 
     tru = read_truth(Path(r.out_dir) / "truth.npz")
     tlog = Path(r.out_dir) / "flight.tlog"

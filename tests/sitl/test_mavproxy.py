@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.sim.sitl_up import start_up
+from tests.sitl.sitl_up import start_up
 
 
 def test_mavproxy_connects_and_shows_px4_mode_names(tmp_path):

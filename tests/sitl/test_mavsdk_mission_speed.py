@@ -30,7 +30,7 @@ from mavsdk.plugins.mission.mission import (
 from mavsdk.plugins.telemetry.telemetry import Telemetry
 from pymavlink import mavutil
 
-from tests.sim.sitl_up import arm_when_ready, start_up, until
+from tests.sitl.sitl_up import arm_when_ready, start_up, until
 
 R_EARTH_M = 6_371_000.0
 ALT_M = 1.4

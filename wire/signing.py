@@ -41,7 +41,7 @@ from pathlib import Path
 
 from fastcrc import crc16
 
-from autopilot_shim.mav import mavlink
+from wire.mav import mavlink
 
 KEY_ENV = "MONOFLIGHT_SIGNING_KEY"
 KEY_LEN = 32

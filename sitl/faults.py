@@ -16,7 +16,7 @@ vision dropout (2 s, 10 s)    timeline ``vision_dropout``: the sim gives the moc
 textureless region            scenario ``poor_regions``: a ``uniform`` ground under a leg
 companion killed, restarted   driver: SIGKILL, the sim drops its sync client; a new one
                               joins (``accept``), then ``vslam init`` from the ground
-20 % loss, +100 ms latency    :mod:`sim.link_proxy` between the mocap and the autopilot
+20 % loss, +100 ms latency    :mod:`sitl.link_proxy` between the mocap and the autopilot
 pressure step of 2 m          timeline ``baro_step``: the sensor reads 2 m higher
 GCS link lost                 driver: no HEARTBEAT, no command for a while
 offboard stream stopped       driver: a 20 Hz setpoint stream on the GCS link, then none
@@ -25,7 +25,7 @@ VSLAM reset on a leg          driver: ``vslam reset`` while the companion flies 
 
 Every case also asserts: nothing crashed (every process exited cleanly, no traceback in
 its log; tilt under 60 degrees; every touchdown slower than 1 m/s from the truth) and the
-tlog reads to its last packet with nothing skipped (:func:`gcs_cli.tlog.read_tlog`).
+tlog reads to its last packet with nothing skipped (:func:`wire.tlog.read_tlog`).
 Times in the case definitions count from the hover phase's start, as the timeline's do.
 """
 
@@ -50,7 +50,8 @@ import numpy as np
 
 from sim.airframe import autopilot_params, load_airframe
 from sim.config import ConfigError
-from sim.launcher import (
+from sim.scenario import Scenario, load_scenario
+from sitl.launcher import (
     CAMERA_INIT_S,
     MAV_CMD_VSLAM_INIT,
     MAV_CMD_VSLAM_RESET,
@@ -66,9 +67,8 @@ from sim.launcher import (
     home_params,
     start_stack,
 )
-from sim.mav import mavlink
-from sim.report import build_report
-from sim.scenario import Scenario, load_scenario
+from sitl.report import build_report
+from wire.mav import mavlink
 
 PX4_OFFBOARD = 6
 PX4_AUTO, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_AUTO_LAND = 4, 3, 4, 5, 6
@@ -160,7 +160,7 @@ class FaultCase:
 
     ``scenario``: the scenario document (validated by the scenario schema before the
     flight); ``params``: autopilot parameters on top of the airframe's; ``proxy``: (loss,
-    latency [s]) of a :mod:`sim.link_proxy` between the mocap and the autopilot, or None;
+    latency [s]) of a :mod:`sitl.link_proxy` between the mocap and the autopilot, or None;
     ``check``: the case's own checks on the flown :class:`Flight`.
     """
 
@@ -575,7 +575,7 @@ def load_flight(flight: Flight) -> None:
             flight.q, flight.on_ground = d[:, 7:11], d[:, 11]
     tlog = out / "flight.tlog"
     if tlog.exists():
-        from gcs_cli.tlog import read_tlog
+        from wire.tlog import read_tlog
 
         data = read_tlog(tlog, types={"STATUSTEXT", "HEARTBEAT", "LOCAL_POSITION_NED",
                                       "VISION_POSITION_ESTIMATE", "MISSION_ITEM_REACHED",
@@ -958,7 +958,7 @@ def case_link(short: bool) -> FaultCase:
 
     return FaultCase(
         "link_loss_latency", f"{loss:.0%} datagram loss and {latency * 1e3:.0f} ms extra "
-        "latency (sim time) on the onboard link (sim.link_proxy, seeded)",
+        "latency (sim time) on the onboard link (sitl.link_proxy, seeded)",
         "the observer's delay compensation takes the late samples, gaps are coasted; the "
         "hover stays inside the paper's indoor row; no failsafe", "mocap", doc,
         proxy=(loss, latency), check=check)
@@ -1168,7 +1168,7 @@ def fly_case(case: FaultCase, out: Path, sampler_period_s: float = 0.0,
         if case.proxy:
             loss, lat = case.proxy
             px = Child("link_proxy", [
-                sys.executable, "-m", "sim.link_proxy", "--listen", f"127.0.0.1:{proxy_port}",
+                sys.executable, "-m", "sitl.link_proxy", "--listen", f"127.0.0.1:{proxy_port}",
                 "--autopilot", f"127.0.0.1:{ports.onboard_bind}", "--sync",
                 f"127.0.0.1:{ports.sync}", "--loss", str(loss), "--latency", str(lat),
                 "--seed", str(sc.seed + 104729), "--stats-out", str(out / "link_proxy.json")],

@@ -6,7 +6,7 @@ WHEN `sitl faults --short` flies each fault case (vision dropouts of 2 s and 10 
      textureless region, the companion killed and restarted, 20 % loss and +100 ms on the
      onboard link, a 2 m pressure step, the GCS link lost, the offboard stream stopped, a
      VSLAM reset on a leg)
-THEN each case's expected behaviour holds (sim/faults.py asserts it check by check and
+THEN each case's expected behaviour holds (sitl/faults.py asserts it check by check and
      writes faults.md and faults.json), nothing crashes (clean exits, no traceback, tilt
      under 60 degrees, touchdowns under 1 m/s) and the tlog reads to its last packet.
 
@@ -27,7 +27,9 @@ from hypothesis import strategies as st
 
 from sim.config import ConfigError, validate
 from sim.environment import DisturbanceSchedule
-from sim.faults import (
+from sim.scenario import load_scenario, scenario_from_dict
+from sim.sensors import Barometer, isa_pressure_pa, pressure_altitude_m
+from sitl.faults import (
     Check,
     FaultCase,
     Flight,
@@ -37,9 +39,7 @@ from sim.faults import (
     record_mib_per_min,
     write_table,
 )
-from sim.link_proxy import LinkImpairment
-from sim.scenario import load_scenario, scenario_from_dict
-from sim.sensors import Barometer, isa_pressure_pa, pressure_altitude_m
+from sitl.link_proxy import LinkImpairment
 
 BASE = {"name": "t", "takeoff_alt_m": 1.4, "hover_s": 10.0}
 
@@ -135,7 +135,7 @@ def test_link_is_repeatable_and_refuses_bad_settings():
 
 
 def test_link_proxy_cli_refuses_bad_arguments_in_one_line():
-    r = subprocess.run([sys.executable, "-m", "sim.link_proxy", "--listen", "127.0.0.1:1",
+    r = subprocess.run([sys.executable, "-m", "sitl.link_proxy", "--listen", "127.0.0.1:1",
                         "--autopilot", "127.0.0.1:2", "--sync", "127.0.0.1:3", "--loss", "1.5"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
@@ -202,9 +202,9 @@ def test_a_diverged_estimate_does_not_stop_the_autopilots_telemetry(vel):
     """Found by vslam_reset_waypoint_leg: a 700 m/s estimate overflowed GLOBAL_POSITION_INT's
     int16 cm/s fields and the autopilot died in flight (struct.error)."""
     from autopilot_shim.flight import FlightCore
-    from autopilot_shim.mav import mavlink
     from autopilot_shim.params import ParamStore
     from autopilot_shim.telemetry import Telemetry
+    from wire.mav import mavlink
 
     core = FlightCore(ParamStore())
     core.estimate = lambda: ((237.8, -241.5, 79.2), vel)  # type: ignore[method-assign]
@@ -228,7 +228,7 @@ def test_memory_growth_beyond_the_recorders_is_what_is_asserted():
 
 
 def test_the_table_lists_each_case_with_its_result_and_figures(tmp_path):
-    from sim.faults import CaseResult
+    from sitl.faults import CaseResult
 
     case = FaultCase("x_case", "a fault", "it copes", "mocap", {})
     ok = CaseResult(case, (at_most("drift [m]", 0.05, 0.1),), 10.0, 5.0)
@@ -256,12 +256,12 @@ def test_touchdown_speed_is_the_descent_just_before_contact():
 
 
 def test_cli_lists_the_cases_and_refuses_an_unknown_one():
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "faults", "--list"],
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "faults", "--list"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0
     assert [ln.split(":")[0] for ln in r.stdout.splitlines()] == [c.name for c in
                                                                    all_cases(True)]
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "faults", "--case", "nope"],
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "faults", "--case", "nope"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "unknown case 'nope'" in r.stderr and "Traceback" not in r.stderr
 
@@ -270,7 +270,7 @@ def test_cli_lists_the_cases_and_refuses_an_unknown_one():
 @pytest.fixture(scope="module")
 def table(tmp_path_factory):
     out = tmp_path_factory.mktemp("faults")
-    r = subprocess.run([sys.executable, "-m", "sim.launcher", "faults", "--short", "--out",
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "faults", "--short", "--out",
                         str(out)], capture_output=True, text=True, timeout=1500)
     assert (out / "faults.md").exists(), r.stderr[-3000:]
     data = json.loads((out / "faults.json").read_text())

@@ -1,4 +1,4 @@
-"""``python -m sim.link_proxy``: a lossy, late onboard link between a vision source and the
+"""``python -m sitl.link_proxy``: a lossy, late onboard link between a vision source and the
 autopilot, on the sim clock.
 
 The vision source (the mocap, or anything that sends VISION_POSITION_ESTIMATE and confirms
@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.mav import Encoder, Parser, mavlink
+from wire.mav import Encoder, Parser, mavlink
 
 # The proxy's own TIMESYNC sequence numbers: far from a source's (which count from 1).
 CONFIRM_SEQ0 = 1 << 40
@@ -247,8 +247,8 @@ def _stop_on_sigterm(signum: int, frame: object) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``python -m sim.link_proxy``."""
-    p = argparse.ArgumentParser(prog="python -m sim.link_proxy",
+    """Entry point of ``python -m sitl.link_proxy``."""
+    p = argparse.ArgumentParser(prog="python -m sitl.link_proxy",
                                 description=__doc__.split("\n")[0] if __doc__ else None)
     p.add_argument("--listen", required=True, help="HOST:PORT the vision source sends to")
     p.add_argument("--autopilot", required=True, help="the autopilot's onboard HOST:PORT")

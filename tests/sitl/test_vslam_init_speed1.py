@@ -40,7 +40,7 @@ def start_up(out: Path) -> tuple[subprocess.Popen[bytes], int]:
     printed its ports (every child is running by then)."""
     err = out / "sitl_up.err"
     with open(err, "wb") as f:
-        proc = subprocess.Popen([sys.executable, "-m", "sim.launcher", "up", "--vision",
+        proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "up", "--vision",
                                  "camera", "--isolated", "--no-router", "--speed", "1",
                                  "--out", str(out)], stdout=subprocess.DEVNULL, stderr=f)
     deadline = time.monotonic() + UP_TIMEOUT_S

@@ -16,7 +16,7 @@ from mavsdk.plugins.param.param import Param
 from mavsdk.plugins.telemetry.telemetry import FlightMode, LandedState, Telemetry
 from pymavlink import mavutil
 
-from tests.sim.sitl_up import arm_when_ready, start_up, until
+from tests.sitl.sitl_up import arm_when_ready, start_up, until
 
 
 def test_mavsdk_reads_sets_arms_takes_off_and_lands(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot_shim.mav import FAST_IDS, Encoder, FastCodec, Parser, mavlink
+from wire.mav import FAST_IDS, Encoder, FastCodec, Parser, mavlink
 
 F32 = st.floats(width=32, allow_nan=False)  # NaN != NaN: compared below as bytes instead
 U8 = st.integers(0, 255)
