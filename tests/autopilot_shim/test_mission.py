@@ -59,10 +59,20 @@ def test_out_of_order_item_is_re_requested_and_timeouts_retry_then_cancel():
     assert out[0].get_type() == "MISSION_REQUEST_INT" and out[0].seq == 0
     assert srv.update(0.3) == []
     assert srv.update(0.6)[0].seq == 0  # re-request after the timeout
-    for k in range(10):
-        out = srv.update(1.0 + k)
-    assert out == [] or out[0].get_type() == "MISSION_ACK"
+    # the GCS stays silent: a few more re-requests (at most 10 in this test's 10 s), then
+    # the upload is cancelled with one MISSION_ACK to the GCS, and nothing after it
+    sent = [m for k in range(20) for m in srv.update(1.0 + 0.5 * k)]
+    kinds = [m.get_type() for m in sent]
+    assert "MISSION_ACK" in kinds, kinds
+    cut = kinds.index("MISSION_ACK")
+    assert 1 <= cut <= 10 and kinds[:cut] == ["MISSION_REQUEST_INT"] * cut, kinds
+    assert all(m.seq == 0 for m in sent[:cut])
+    (ack,) = sent[cut:]
+    assert ack.type == M.MAV_MISSION_OPERATION_CANCELLED
+    assert (ack.target_system, ack.target_component) == GCS
+    assert ack.mission_type == M.MAV_MISSION_TYPE_MISSION
     assert srv.items == []  # nothing half-stored
+    assert srv.update(30.0) == []  # cancelled: no more requests
 
 
 def test_unsupported_items_and_float_requests_are_refused():
