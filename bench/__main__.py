@@ -232,6 +232,13 @@ def summary(results: dict[str, Figures]) -> list[Row]:
                 f"{r[f'parser_MB_per_s_{t}']:.1f} MB/s; all {r['packets_sent']:.0f} "
                 "packets returned by both" if r[f"parser_packets_{t}"]
                 == r[f"pymavlink_packets_{t}"] == r["packets_sent"] else "PACKETS MISSING"))
+        if "worst_datagram_us" in r:
+            rows.append(Row(
+                "mavlink", "shim Parser, worst 4 KB datagram (a frame start every 10 B)",
+                r["worst_datagram_us"], "us", "same size of valid packets",
+                r["valid_datagram_us"], r["worst_over_valid"],
+                f"one poll of both links: {100 * r['worst_tick_budget_fraction']:.1f} % of "
+                "the 1 ms tick"))
     return rows
 
 

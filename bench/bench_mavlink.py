@@ -13,6 +13,14 @@ SET_POSITION_TARGET_LOCAL_NED, TIMESYNC; 8 senders' sequence numbers), cut into 
 Both must return every packet of the flood (checked: ``*_packets`` equal ``packets_sent``).
 Figures: packets per second and megabytes per second of each, and the ratio
 parser / pymavlink, for each chunk size; best of ``rounds`` interleaved rounds.
+
+The worst datagram (moved here from tests/fuzz, where a test may not time anything): a
+datagram of the autopilot's size cap (``MAX_DATAGRAM_IN``, 4 KB) that is nothing but
+MAVLink 2 frame starts with a known message id, so the parser tries a frame (a CRC) at
+every tenth byte and finds none. Subject: ``Parser.feed_datagram`` of it; baseline: the
+same parser on a datagram of the same size full of valid packets (the flood above). Figures:
+microseconds of each, their ratio, and the share of the 1 ms tick that one poll of both
+links spends on it (each link reads at most ``MAX_BYTES_PER_POLL`` per tick).
 """
 
 from __future__ import annotations
@@ -22,6 +30,9 @@ import time
 from wire.mav import Encoder, Parser, mavlink
 
 CHUNK_SIZES = (512, 65536)
+#: A datagram of frame starts (MAVLink 2 magic, length 0, msgid 1 = SYS_STATUS... and no
+#: valid CRC) at every 10th byte, cut to the autopilot's datagram size cap.
+WORST_DATAGRAM = (b"\xfd\x00\x00\x00\x00\x01\x01\x00\x00\x00" * 410)[:4096]
 
 
 def flood(n: int, seed: int = 0) -> tuple[bytes, int]:
@@ -76,8 +87,39 @@ def _pymavlink(chunks: list[bytes]) -> tuple[int, float]:
     return got, time.perf_counter() - t0
 
 
+def _datagram_us(datagram: bytes, repeat: int) -> tuple[int, float]:
+    """Messages found in ``datagram`` and the best time [us] of one ``feed_datagram``."""
+    parser = Parser()
+    best = float("inf")
+    got = 0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        got = len(parser.feed_datagram(datagram))
+        best = min(best, time.perf_counter() - t0)
+    return got, best * 1e6
+
+
+def worst_datagram(repeat: int = 50) -> dict[str, float]:
+    """The worst-datagram figures (see the module docstring)."""
+    from autopilot_shim.daemon import MAX_BYTES_PER_POLL
+
+    worst = WORST_DATAGRAM
+    lo, hi = 1, len(worst) // 8  # the most whole packets of the mix that fit in its size
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if len(flood(mid)[0]) <= len(worst) else (lo, mid - 1)
+    valid = flood(lo)[0]
+    got_w, worst_us = _datagram_us(worst, repeat)
+    got_v, valid_us = _datagram_us(valid, repeat)
+    per_tick = 2 * worst_us * MAX_BYTES_PER_POLL / len(worst)  # both links, a full budget
+    return {"worst_datagram_bytes": float(len(worst)), "worst_datagram_messages": float(got_w),
+            "worst_datagram_us": worst_us, "valid_datagram_messages": float(got_v),
+            "valid_datagram_us": valid_us, "worst_over_valid": worst_us / valid_us,
+            "worst_tick_budget_fraction": per_tick / 1000.0}
+
+
 def run(n: int = 30000, rounds: int = 3,
-        chunk_sizes: tuple[int, ...] = CHUNK_SIZES) -> dict[str, float]:
+        chunk_sizes: tuple[int, ...] = CHUNK_SIZES, worst_repeat: int = 50) -> dict[str, float]:
     """Measure and return the figures (see the module docstring)."""
     data, sent = flood(n)
     out: dict[str, float] = {"packets_sent": float(sent), "flood_bytes": float(len(data))}
@@ -97,6 +139,7 @@ def run(n: int = 30000, rounds: int = 3,
         out[f"pymavlink_pkts_per_s_{tag}"] = got_p / best_p
         out[f"parser_MB_per_s_{tag}"] = len(data) / best_s / 1e6
         out[f"parser_over_pymavlink_{tag}"] = (got_s / best_s) / (got_p / best_p)
+    out.update(worst_datagram(worst_repeat))
     return out
 
 

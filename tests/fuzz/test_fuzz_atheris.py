@@ -1,24 +1,19 @@
 """The coverage-guided fuzzer (tests/fuzz/atheris_autopilot.py) for a bounded number of
-runs, when atheris is installed (it is not a declared dependency: ``pip install atheris``;
-its wheels cover Python 3.11 on x86-64 Linux). A crash, an uncaught exception or a broken
-invariant makes libFuzzer stop with a non-zero status and the input that did it."""
+runs. atheris is in the lock (the ``dev`` extra), so the test runs wherever the suite
+does (its wheels cover Python 3.11 on x86-64 Linux); without it, it fails. A crash, an
+uncaught exception or a broken invariant makes libFuzzer stop with a non-zero status and
+the input that did it."""
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from tests.fuzz.conftest import examples
 
 ROOT = Path(__file__).resolve().parents[2]
-
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("atheris") is None,
-                                reason="atheris is not installed")
 
 
 def test_atheris_coverage_guided_autopilot_links(tmp_path, fuzz_record):

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import random
-import time
 
 import pytest
 from hypothesis import given
@@ -133,26 +132,73 @@ def test_a_signed_gcs_link_acts_on_nothing_unsigned_or_wrongly_signed(signed_ap,
     assert a.d.core.params["MPC_XY_P"] == pytest.approx(6.0)
 
 
-def test_the_worst_datagram_costs_a_bounded_parse_time(ap, fuzz_record):
-    """Frame starts with a known id at every byte make the parser try a decode per byte; the
-    datagram size cap and the per-poll byte budget bound what a flood costs a tick."""
-    worst = (b"\xfd\x00\x00\x00\x00\x01\x01\x00\x00\x00" * 410)[:4096]
+#: A datagram as long as the autopilot takes (4 KB) that is nothing but MAVLink 2 frame
+#: starts with a known message id (SYS_STATUS) and no valid CRC: the parser must try a
+#: frame at every one of them. Its parse time is a benchmark figure (bench/bench_mavlink.py,
+#: against a datagram of valid packets of the same size); here the work is counted.
+WORST = (b"\xfd\x00\x00\x00\x00\x01\x01\x00\x00\x00" * 410)[:4096]
+WORST_PER_LINK = 16  # datagrams queued on each link (well inside a loopback socket buffer)
+
+
+def test_a_flood_of_worst_datagrams_costs_each_tick_a_bounded_amount_of_parsing(
+        ap, fuzz_record, monkeypatch):
+    """A flood of the worst datagrams: each tick parses at most one of them per link
+    (4 KB, the poll's byte budget), each frame start in it costs one CRC try and no more,
+    every datagram is parsed once and counted bad, nothing is handled."""
+    import wire.mav as mav
+
+    crc_tries = [0]
+    real_crc = mav.crc16
+
+    class CountingCrc:
+        @staticmethod
+        def mcrf4xx(data: bytes) -> int:
+            crc_tries[0] += 1
+            return real_crc.mcrf4xx(data)
+
+    fed: list[tuple[int, str, int, int]] = []  # (tick, link, bytes, CRC tries)
+    tick = [0]
+    for ln in ap.d.links:
+        feed = ln.parser.feed_datagram
+
+        def counted(data, feed=feed, name=ln.name):
+            before = crc_tries[0]
+            out = feed(data)
+            fed.append((tick[0], name, len(data), crc_tries[0] - before))
+            return out
+        monkeypatch.setattr(ln.parser, "feed_datagram", counted)
+    monkeypatch.setattr(mav, "crc16", CountingCrc)
+    ap.drain()
     ap.tick()
-    for _ in range(40):
-        ap.send("gcs", worst)
-        ap.send("onboard", worst)
-    flood_s = []
-    for _ in range(50):
-        t = time.perf_counter()
+    fed.clear()
+    bad0, received0 = _bad_counts(ap), sum(ln.received for ln in ap.d.links)
+    for _ in range(WORST_PER_LINK):
+        ap.send("gcs", WORST)
+        ap.send("onboard", WORST)
+    for k in range(4 * WORST_PER_LINK):
+        tick[0] = k
         ap.tick()
-        flood_s.append(time.perf_counter() - t)
-    fuzz_record("autopilot udp: worst-case flood", 80, worst_tick_ms=round(
-        1e3 * max(flood_s), 2))
-    # ~8 ms per tick on a quiet machine (2 x 4 KB of frame starts); the bound is loose
-    # for a loaded CI machine, and far below the 65 KB x 32 datagrams a poll once took
-    # (the cost itself is a benchmark figure: timing under load is not this test's business)
-    assert len(flood_s) > 0
+        if not ap.d._epoll.poll(0):
+            break
     ap.check()
+    fuzz_record("autopilot udp: worst-case flood", 2 * WORST_PER_LINK)
+    names = {ln.name for ln in ap.d.links}
+    # every datagram parsed exactly once, whole
+    assert len(fed) == 2 * WORST_PER_LINK and {n for _, n, _, _ in fed} == names
+    assert all(b == len(WORST) for _, _, b, _ in fed)
+    # per tick and link: at most one such datagram (4 KB of parsing), so the flood takes as
+    # many ticks as it has datagrams per link, and every tick does the same bounded work
+    per_tick: dict[tuple[int, str], int] = {}
+    for k, n, b, _ in fed:
+        per_tick[k, n] = per_tick.get((k, n), 0) + b
+    assert max(per_tick.values()) <= 4096
+    assert len({k for k, _, _, _ in fed}) == WORST_PER_LINK
+    # the parser's work in a datagram: one CRC try per frame start, never more
+    frame_starts = WORST.count(b"\xfd")
+    assert all(t <= frame_starts for _, _, _, t in fed), [t for _, _, _, t in fed]
+    # nothing got through; each datagram was counted bad
+    assert sum(ln.received for ln in ap.d.links) == received0
+    assert _bad_counts(ap) >= bad0 + 2 * WORST_PER_LINK
 
 
 # -- the real daemon, threaded and in lockstep ---------------------------------------------
@@ -176,7 +222,15 @@ def test_burst_on_the_lockstep_daemon(rig, fuzz_record, data, link):
 
 
 def test_after_the_bursts_the_vehicle_still_arms_and_takes_off(rig):
-    """Runs after the burst test in this module: the same daemon flies."""
+    """After a burst of its own (and whatever the burst test sent first, in any order):
+    the same daemon flies."""
+    rng = random.Random(13)
+    for k in range(60):
+        peer = rig.gcs if k % 2 else rig.companion
+        peer.send_raw(rng.randbytes(rng.randint(0, 600)))
+        if k % 10 == 0:
+            rig.step()
+    rig.step()
     assert rig.alive()
     # put back what a hostile but valid input may legally have changed
     for name, value in (("MAV_SYS_ID", 1), ("ATT_W_ALIGN", 4.0), ("MPC_THR_MAX", 0.95)):
