@@ -1,0 +1,224 @@
+"""The flight metrics, defined once: hover RMS, disturbance responses, the visual scale's
+error and the VSLAM frame's registration (pure functions on numpy arrays, no I/O).
+
+Both consumers compute their figures here: ``sitl/report.py`` (a SITL run's
+``report.json``, from the sim's 200 Hz ``truth.npz``, the companion's per-frame record
+``companion.npz`` and the tlog's commands) and :mod:`gcs_cli.log_analysis` (``gcs log
+analyze``, from a tlog alone: truth from HIL_STATE_QUATERNION). They differ only in where
+the samples come from, never in how a figure is computed.
+
+Frames, units, clocks: positions local NED [m]; heights up [m] above the ground; times [s]
+on the vehicle's boot clock, which in SITL is the sim clock. ``axis`` 0, 1, 2 is x (north),
+y (east), z (down).
+
+Definitions
+-----------
+Hover RMS (:func:`hover_rms_m`): the root mean square, per axis and over x and y together,
+of the position minus the position command held since its last sample (zero-order hold),
+over the hover window (:func:`window_mask`): the hover phase without the response spans
+of the disturbances (each from its onset to ``RECOVERY_S`` after its force ended).
+
+Disturbance response (:func:`disturbance_response`): from the onset ``t0`` to ``t_end`` on
+the pushed axis, relative to the mean error over the second before ``t0``: the peak
+deviation, the settling time (the last sample outside ``max(SETTLE_BAND_M, 10 % of the
+peak)``; NaN when the window ends outside), the overshoot (the far-side excursion within
+``OVERSHOOT_WINDOW_S`` of the first crossing back) and the largest deviation per axis.
+The report knows the onsets from the scenario; the log analysis detects them.
+
+Frame registration (:func:`frame_registration_m`): a camera flight flies in the VSLAM's
+frame, anchored where the map was made (the autopilot's estimate then), not at the sim's
+origin. Its registration is the mean over the hover of the truth minus the vision position
+sent (VISION_POSITION_ESTIMATE at its exposure time; the truth sample at or after that
+time, :func:`at_or_after`). The hover RMS of a camera flight is the truth expressed in the
+vision frame (truth minus the registration) against the commands.
+
+Scale (:func:`true_scale`, :func:`last_in`, :func:`scale_error_pct`): the true scale
+lambda [map units / m] is the median over the hover of the map height above the ground
+over the true height above the ground (samples above ``MIN_TRUE_HEIGHT_M``); the estimate
+is the scale EKF's last value in the hover; the error is ``100 |estimate / true - 1|`` [%].
+The map height is the tracker's ``h_v`` (the EKF's measurement, paper eq. 5) in the
+companion's record. A tlog does not carry ``h_v``: it carries the EKF's state as
+NAMED_VALUE_FLOAT, EKF_SCALE (lambda) and EKF_HGT (``p_z`` [m]), whose product
+``lambda p_z`` is the EKF's map height, the filtered ``h_v`` (eq. 5: ``h_v = lambda p_z``).
+The log analysis uses that product. The choice keeps the report's figures what they were
+(and what the README quotes); on the seed-1 indoor camera hover the two map heights differ
+by at most 1.2e-3 map units and the scale errors by about 0.01 percentage points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "AXES", "RECOVERY_S", "SETTLE_BAND_M", "OVERSHOOT_WINDOW_S", "PRE_ONSET_S",
+    "MIN_TRUE_HEIGHT_M", "SCALE_BAND", "Response", "rms", "window_mask", "hover_rms_m",
+    "disturbance_response", "at_or_after", "frame_registration_m", "true_scale", "last_in",
+    "scale_error_pct", "scale_convergence", "pressure_bias_true_m",
+]
+
+AXES = ("x", "y", "z")
+RECOVERY_S = 6.0  # after a disturbance's force ends, this long is response, not hover [s]
+SETTLE_BAND_M = 0.05  # settled: within max(5 cm, 10 % of the peak), above the hover jitter
+OVERSHOOT_WINDOW_S = 1.5  # overshoot: the far-side excursion this long after the crossing
+PRE_ONSET_S = 1.0  # the error's baseline: its mean over this long before the onset [s]
+MIN_TRUE_HEIGHT_M = 0.2  # the true scale uses samples this far above the ground [m]
+SCALE_BAND = 0.02  # the scale has converged once its relative error stays below this
+
+
+def rms(a: np.ndarray) -> float:
+    """Root mean square of the finite values of ``a`` (any unit); NaN if none."""
+    a = a[np.isfinite(a)]
+    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
+
+
+def window_mask(t_s: np.ndarray, start_s: float, end_s: float,
+                excluded_s: Iterable[tuple[float, float]] = ()) -> np.ndarray:
+    """Samples at times ``t_s`` [s] (N,) with ``start_s <= t < end_s`` and outside every
+    ``[a_s, b_s)`` of ``excluded_s`` (the disturbance responses): (N,) bool."""
+    m = (t_s >= start_s) & (t_s < end_s)
+    for a, b in excluded_s:
+        m &= ~((t_s >= a) & (t_s < b))
+    return m
+
+
+def hover_rms_m(err_m: np.ndarray, mask: np.ndarray) -> dict[str, float]:
+    """Hover RMS [m] of the position error ``err_m`` (N, 3) (position minus command, NED)
+    over ``mask`` (N,): keys ``x``, ``y``, ``z`` and ``xy`` (x and y samples together)."""
+    e = err_m[mask]
+    out = {a: rms(e[:, i]) for i, a in enumerate(AXES)}
+    out["xy"] = rms(np.concatenate([e[:, 0], e[:, 1]]))
+    return out
+
+
+@dataclass(frozen=True)
+class Response:
+    """The response to one disturbance (see the module docstring).
+
+    peak_deviation_m: largest |error - baseline| on the pushed axis [m].
+    sign: +1 if that peak is positive (along the axis), else -1.
+    settle_time_s: from the onset to the last sample outside the band [s]; NaN: the window
+        ended outside it.
+    overshoot_m: the far-side excursion after the first crossing back [m] (>= 0).
+    overshoot_ratio: overshoot over peak (0 when the peak is 0).
+    max_deviation_m: per axis ``x``, ``y``, ``z``, largest |error - its baseline| [m].
+    """
+
+    peak_deviation_m: float
+    sign: int
+    settle_time_s: float
+    overshoot_m: float
+    overshoot_ratio: float
+    max_deviation_m: dict[str, float]
+
+
+def disturbance_response(t_s: np.ndarray, err_m: np.ndarray, t0_s: float, t_end_s: float,
+                         axis: int) -> Response | None:
+    """The response in ``[t0_s, t_end_s)`` to a disturbance on ``axis`` (0, 1, 2 = x, y, z)
+    that began at ``t0_s``; ``t_s`` [s] (N,), ``err_m`` position minus command [m] (N, 3).
+    None when the window holds no sample."""
+    pre = (t_s >= t0_s - PRE_ONSET_S) & (t_s < t0_s)
+    win = (t_s >= t0_s) & (t_s < t_end_s)
+    e = err_m[:, axis]
+    base = float(np.nanmean(e[pre])) if pre.any() else 0.0
+    tw, ew = t_s[win], e[win] - base
+    if ew.size == 0:
+        return None
+    k = int(np.nanargmax(np.abs(ew)))
+    peak = float(ew[k])
+    sign = 1.0 if peak >= 0 else -1.0
+    band = max(SETTLE_BAND_M, 0.1 * abs(peak))
+    outside = np.nonzero(np.abs(ew) > band)[0]
+    settle = float(tw[outside[-1]] - t0_s) if outside.size else 0.0
+    if outside.size and outside[-1] == ew.size - 1:
+        settle = float("nan")  # never settled inside the window
+    # Overshoot: how far the return goes past the setpoint, in the excursion that follows
+    # the first crossing (later wobble is hover jitter, not overshoot).
+    crossed = np.nonzero(sign * ew[k:] <= 0.0)[0]
+    overshoot = 0.0
+    if crossed.size:
+        j = k + int(crossed[0])
+        after = (tw >= tw[j]) & (tw < tw[j] + OVERSHOOT_WINDOW_S)
+        overshoot = max(0.0, float(np.nanmax(-sign * ew[after])))
+    dev = {a: float(np.nanmax(np.abs(err_m[win, i] - np.nanmean(err_m[pre, i]))))
+           if pre.any() else float("nan") for i, a in enumerate(AXES)}
+    return Response(peak_deviation_m=abs(peak), sign=int(sign), settle_time_s=settle,
+                    overshoot_m=overshoot,
+                    overshoot_ratio=overshoot / abs(peak) if peak else 0.0,
+                    max_deviation_m=dev)
+
+
+def at_or_after(t_src_s: np.ndarray, values: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """``values`` (M, ...) sampled at sorted times ``t_src_s`` [s] (M,), taken at times
+    ``t_s`` (N,): the first sample at or after each time (the last one past the end)."""
+    idx = np.clip(np.searchsorted(t_src_s, t_s), 0, len(t_src_s) - 1)
+    return values[idx]
+
+
+def frame_registration_m(pos_true_ned_m: np.ndarray, pos_vision_ned_m: np.ndarray,
+                         mask: np.ndarray) -> np.ndarray:
+    """The vision frame's registration in the truth's (3,) [m, NED]: the mean over ``mask``
+    (N,) (the vision positions sent in the hover) of the truth (N, 3) minus the vision
+    position (N, 3) at the same instants; zeros when ``mask`` selects nothing. The truth
+    in the vision frame is ``truth - registration``."""
+    if not mask.any():
+        return np.zeros(3)
+    return np.asarray((pos_true_ned_m[mask] - pos_vision_ned_m[mask]).mean(axis=0))
+
+
+def true_scale(map_height: np.ndarray, true_height_m: np.ndarray, mask: np.ndarray) -> float:
+    """The true visual scale [map units / m]: the median over ``mask`` (N,) of the map
+    height above the ground [map units] (N,) over the true height above the ground [m]
+    (N,), on the finite samples above ``MIN_TRUE_HEIGHT_M``; NaN if none."""
+    ok = mask & np.isfinite(map_height) & (true_height_m > MIN_TRUE_HEIGHT_M)
+    return float(np.median(map_height[ok] / true_height_m[ok])) if ok.any() else float("nan")
+
+
+def last_in(values: np.ndarray, mask: np.ndarray) -> float:
+    """The last value of ``values`` (N,) where ``mask`` (N,) holds; NaN if nowhere."""
+    return float(values[mask][-1]) if mask.any() else float("nan")
+
+
+def scale_error_pct(estimate: float, true: float) -> float:
+    """The scale error [%]: ``100 |estimate / true - 1|`` (NaN when either is)."""
+    return 100.0 * abs(estimate / true - 1.0)
+
+
+def scale_convergence(t_s: np.ndarray, scale: np.ndarray, lam_true: float, t_map_s: float,
+                      end_s: float) -> tuple[float, float]:
+    """How fast the scale estimate ``scale`` (N,) at times ``t_s`` [s] (N,) reached the
+    true scale ``lam_true``, counted from the map's initialisation ``t_map_s`` [s] to
+    ``end_s`` [s] (the landing command).
+
+    Returns ``converged_after_s``: from ``t_map_s`` to the first sample after which the
+    relative error stays under ``SCALE_BAND`` until ``end_s`` (0 if it always did, NaN if
+    it never settled or there is no map), and ``error_pct_2s_after_init``: the error [%] at
+    the first finite estimate 2 s after ``t_map_s`` (NaN without one).
+    """
+    rel = np.abs(scale / lam_true - 1.0)
+    fin = np.isfinite(scale)
+    have_map = bool(np.isfinite(t_map_s))
+    flying = (t_s >= t_map_s) & (t_s < end_s) if have_map else np.zeros(len(t_s), bool)
+    bad = np.flatnonzero(~(rel < SCALE_BAND) & flying)
+    at2 = np.flatnonzero((t_s >= t_map_s + 2.0) & fin) if have_map else np.zeros(0, np.int64)
+    if not flying.any():
+        conv = float("nan")
+    elif len(bad) == 0:
+        conv = 0.0
+    elif bad[-1] + 1 < len(t_s) and flying[bad[-1] + 1]:
+        conv = float(t_s[bad[-1] + 1] - t_map_s)
+    else:
+        conv = float("nan")
+    err_2s = 100.0 * float(rel[at2[0]]) if len(at2) else float("nan")
+    return conv, err_2s
+
+
+def pressure_bias_true_m(baro_alt_m: np.ndarray, true_height_m: np.ndarray,
+                         mask: np.ndarray) -> float:
+    """The pressure sensor's true bias [m]: the mean over ``mask`` (N,) of the pressure
+    altitude [m] (N,) minus the true height above the ground [m] (N,), on the finite
+    pressure samples (white noise averages out); NaN if none."""
+    ok = mask & np.isfinite(baro_alt_m)
+    return float(np.mean(baro_alt_m[ok] - true_height_m[ok])) if ok.any() else float("nan")
