@@ -6,8 +6,9 @@ WHEN `sitl faults --short` flies each fault case (vision dropouts of 2 s and 10 
      textureless region, the companion killed and restarted, 20 % loss and +100 ms on the
      onboard link, a 2 m pressure step, the GCS link lost, the offboard stream stopped, a
      VSLAM reset on a leg)
-THEN each case's expected behaviour holds (sitl/faults.py asserts it check by check and
-     writes faults.md and faults.json), nothing crashes (clean exits, no traceback, tilt
+THEN each case's figures (sitl/faults.py measures them and writes faults.md and
+     faults.json) lie within the bounds this test states for them (BOUNDS below; the
+     verdicts faults.py computed with its own thresholds are not read), nothing crashes (clean exits, no traceback, tilt
      under 60 degrees, touchdowns under 1 m/s) and the tlog reads to its last packet.
 
 The flights take about 4 minutes on a quiet 2-core machine (mocap cases ~15 s each,
@@ -16,6 +17,7 @@ camera cases ~40 s). The 30-minute soak (`sitl faults --soak`) is not run here.
 
 import json
 import math
+import re
 import socket
 import subprocess
 import sys
@@ -277,19 +279,169 @@ def table(tmp_path_factory):
     return {c["name"]: c for c in data["cases"]}, r, out
 
 
-def _check(case, what):
-    return next(c for c in case["checks"] if c["what"].startswith(what))
+# Each case's figures against this test's own bounds (not the verdicts sitl/faults.py
+# computed with its thresholds: loosening one there changes nothing here). A bound is
+# ("<=", x), (">=", x), ("in", lo, hi) for a number, ("==", text) or ("re", pattern) for
+# what a yes/no check saw. Every check a case reports (except those marked "reported") must
+# have a bound here: a check added to sitl/faults.py fails this test until it gets one.
+TILT_MAX_DEG = 45.0  # MPC_TILTMAX_AIR's default 35 deg plus the attitude loop's overshoot
+TOUCHDOWN_MAX_MPS = 1.0  # harder is a hard landing
+COMMON = {
+    "flight ran to its end": ("==", "yes"),
+    "every process exited cleanly": ("==", "yes"),
+    "no traceback in any process log": ("==", "yes"),
+    "max tilt [deg]": ("<=", TILT_MAX_DEG),
+    "fastest touchdown": ("<=", TOUCHDOWN_MAX_MPS),
+    "tlog read to its end, nothing skipped": ("re", r"^[1-9]\d{4,} packets, skipped 0$"),
+    "tlog's last packet before the sim's end [s]": ("<=", 0.1),
+}
+PLANNED_LANDING = {"no touchdown before the land command": ("==", "none")}
+FAILSAFE_LANDING = {"landed by the failsafe before the land command":
+                    ("re", r"^touchdown at \d+\.\d+ s$")}
+CAMERA_REINIT_S = 8.0  # a new map within this after the command (two views, a 0.3 m climb)
+
+BOUNDS: dict[str, dict[str, tuple]] = {
+    # OBS_TIMEOUT 0.5 s, OBS_DR_TOUT 5 s (the whole gap), no landing
+    "vision_dropout_2s": {
+        "autopilot says position lost": ("<=", 0.5 + 0.2),
+        "vision taken in during the dropout": ("<=", 0),
+        "true drift while dead reckoning": ("<=", 0.25),
+        "true drift over the whole dropout [m]": ("<=", 0.3),
+        "true height change over the dropout [m]": ("<=", 0.1),
+        "no failsafe landing": ("==", "yes"),
+        "position regained after vision returned [s]": ("<=", 0.5),
+        "estimate re-converged": ("<=", 2.0),
+        **PLANNED_LANDING},
+    # OBS_DR_TOUT 2 s, then level on the baro height; COM_POS_LAND_T 5 s; fly again
+    "vision_dropout_10s": {
+        "autopilot says position lost": ("<=", 0.5 + 0.2),
+        "vision taken in during the dropout": ("<=", 0),
+        "true drift while dead reckoning": ("<=", 0.25),
+        "failsafe landing after the position loss [s]": ("in", 5.0 - 0.1, 5.0 + 0.1),
+        "level on the baro height: true height change [m]": ("<=", 0.3),
+        "level on the baro height: max tilt [deg]": ("<=", 10.0),
+        "disarmed after the failsafe landing": ("==", "yes"),
+        "mission can resume": ("==", "arm [0], take-off [0]"),
+        "true height above the ground 5.5 s after the new take-off [m]": ("in", 1.3, 1.5),
+        "estimate re-converged": ("<=", 2.0),
+        **FAILSAFE_LANDING},
+    # the uniform ground starts 3 m north; setpoints stop 2 s after the loss (the
+    # companion's), COM_POS_LAND_T 4 s
+    "textureless_region": {
+        "tracker reported lost over the uniform ground": ("re", r"^at \d+\.\d+ s$"),
+        "true north where tracking was lost [m]": ("in", 3.0 - 3.0, 15.0),
+        "companion says so (STATUSTEXT)": ("==", "yes"),
+        "vision sent after the loss, to the end": ("<=", 0),
+        "companion stopped its setpoints after the loss [s]": ("in", 1.8, 2.3),
+        "setpoints from the companion after it stopped them": ("<=", 0),
+        "autopilot says position lost after the last vision [s]": ("<=", 0.7),
+        "offboard loss seen": ("==", "yes"),
+        "failsafe landing after the position loss [s]": ("in", 4.0 - 0.1, 4.0 + 0.1),
+        **FAILSAFE_LANDING},
+    # COM_OF_LOSS_T 1 s, OBS_TIMEOUT 0.5 s
+    "companion_restart": {
+        "vision taken in while the companion was down": ("<=", 0),
+        "autopilot: offboard lost after the kill [s]": ("in", 0.9, 1.2),
+        "autopilot: position lost after the kill [s]": ("<=", 0.7),
+        "companion started again and ready": ("re", r"^ready after \d+(\.\d+)? s wall$"),
+        "vslam init accepted by the new companion": ("==", "[0]"),
+        "re-initialised after the command [s]": ("<=", CAMERA_REINIT_S),
+        "vision back after the command [s]": ("<=", CAMERA_REINIT_S),
+        "autopilot position jump when vision returned [m]": ("<=", 0.25),
+        "estimate re-converged: spread": ("<=", 0.05),
+        "true horizontal excursion from the kill": ("<=", 1.0),
+        "new map's scale error at the end [%]": ("<=", 5.0),
+        "flight went on to the planned landing": ("==", "yes"),
+        **PLANNED_LANDING},
+    # 20 % loss (seeded), +100 ms on the 50 ms mocap latency; the paper's indoor row
+    "link_loss_latency": {
+        "measured loss to the autopilot": ("in", 0.14, 0.26),
+        "vision taken in = delivered by the link": ("re", r"^(\d+) in the tlog, \1 delivered$"),
+        "vision delay capture -> autopilot, median [s]": ("in", 0.145, 0.16),
+        "hover RMS x/y [m]": ("<=", 0.069),
+        "hover RMS z [m]": ("<=", 0.02),
+        "no failsafe landing": ("==", "yes"),
+        **PLANNED_LANDING},
+    # a 2 m step of the pressure reading
+    "baro_step_2m": {
+        "true height change after the step [m]": ("<=", 0.1),
+        "true horizontal drift after the step [m]": ("<=", 0.1),
+        "scale EKF's pressure bias took the step [m]": ("in", 2.0 - 0.3, 2.0 + 0.3),
+        "scale error at the end [%]": ("<=", 3.0),
+        "no failsafe, no tracking loss until the land command": ("==", "yes"),
+        **PLANNED_LANDING},
+    # 12 s of silence over a four-waypoint mission (NAV_DLL_ACT 0)
+    "gcs_link_lost": {
+        "mode kept during the silence": ("re", r"^AUTO\.MISSION at the start"
+                                               r"(, AUTO\.LOITER at [\d.]+ s)?$"),
+        "waypoints reached during the silence": (">=", 2),
+        "whole mission flown": ("==", "[0, 1, 2, 3]"),
+        "commands accepted after the link returned": ("==", "[0]"),
+        **PLANNED_LANDING},
+    # COM_OF_LOSS_T 1 s, COM_OF_LAND_T 4 s
+    "offboard_stream_stopped": {
+        "offboard accepted": ("==", "yes"),
+        "at the setpoint when the stream stopped [m]": ("<=", 0.1),
+        "hold after COM_OF_LOSS_T": ("in", 1.0, 1.0 + 0.05),
+        "land after COM_OF_LAND_T": ("in", 4.0 - 0.05, 4.0 + 0.05),
+        "true drift while holding [m]": ("<=", 0.1),
+        "disarmed after landing": ("==", "yes"),
+        **FAILSAFE_LANDING},
+    "vslam_reset_waypoint_leg": {
+        "reset accepted": ("==", "yes"),
+        "true speed at the reset (on the leg) [m/s]": (">=", 0.2),
+        "re-initialised after the reset [s]": ("<=", CAMERA_REINIT_S),
+        "autopilot position jump when vision returned": ("<=", 0.25),
+        "estimate re-converged: spread": ("<=", 0.05),
+        "true excursion from the reset point to 2 s after vision [m]": ("<=", 2.0),
+        "mission started again": ("re", r"^\[(\d+, )*0\]$"),
+        "whole mission flown after the restart": ("==", "[0, 1]"),
+        **PLANNED_LANDING},
+}
 
 
-def _assert_passed(case):
-    bad = [f"{c['what']}: {c['value']} (needs {c['rule']})" for c in case["checks"]
-           if not c["ok"]]
-    assert not bad, f"{case['name']}: " + "; ".join(bad)
+def _holds(value, bound) -> bool:
+    op = bound[0]
+    if op in ("==", "re"):
+        return isinstance(value, str) and (value == bound[1] if op == "==" else
+                                           re.search(bound[1], value) is not None)
+    if not isinstance(value, (int, float)) or not math.isfinite(value):
+        return False  # a figure that could not be measured (null in the JSON) fails
+    if op == "<=":
+        return value <= bound[1]
+    if op == ">=":
+        return value >= bound[1]
+    return bound[1] <= value <= bound[2]
+
+
+def _assert_figures(case):
+    """Every figure of ``case`` within this test's bound for it."""
+    spec = {**COMMON, **BOUNDS[case["name"]]}
+    used, bad = set(), []
+    for c in case["checks"]:
+        if c["rule"] == "reported":
+            continue
+        keys = [k for k in spec if c["what"].startswith(k)]
+        if not keys:
+            bad.append(f"{c['what']}: {c['value']!r} has no bound in this test")
+            continue
+        key = max(keys, key=len)
+        used.add(key)
+        if not _holds(c["value"], spec[key]):
+            bad.append(f"{c['what']}: {c['value']!r}, the test's bound {spec[key]}")
+    missing = [k for k in spec if k not in used and k != "new map's scale error at the end [%]"]
+    assert not bad and not missing, f"{case['name']}: " + "; ".join(
+        bad + [f"no figure for {k!r}" for k in missing])
+
+
+def _figure(case, what):
+    return next(c["value"] for c in case["checks"] if c["what"].startswith(what))
 
 
 def test_every_case_was_flown_and_the_table_written(table):
     cases, r, out = table
     assert list(cases) == [c.name for c in all_cases(True)]
+    assert set(BOUNDS) == set(cases)  # each case flown has its bounds here
     md = (out / "faults.md").read_text()
     for name in cases:
         assert f"| `{name}` |" in md
@@ -297,70 +449,48 @@ def test_every_case_was_flown_and_the_table_written(table):
 
 
 def test_vision_dropout_2s_coasts_says_so_and_recovers_without_landing(table):
-    c = table[0]["vision_dropout_2s"]
-    _assert_passed(c)
-    assert _check(c, "autopilot says position lost")["value"] <= 0.7
-    assert _check(c, "estimate re-converged")["value"] <= 2.0
+    _assert_figures(table[0]["vision_dropout_2s"])
 
 
 def test_vision_dropout_10s_fails_safe_lands_softly_and_flies_again(table):
-    c = table[0]["vision_dropout_10s"]
-    _assert_passed(c)
-    assert _check(c, "fastest touchdown")["value"] < 1.0
-    assert _check(c, "mission can resume")["ok"]
+    _assert_figures(table[0]["vision_dropout_10s"])
 
 
 def test_textureless_region_loses_tracking_and_fails_safe_without_a_crash(table):
-    c = table[0]["textureless_region"]
-    _assert_passed(c)
-    assert _check(c, "tracker reported lost")["ok"]
-    assert _check(c, "companion stopped its setpoints")["ok"]
+    _assert_figures(table[0]["textureless_region"])
 
 
 def test_companion_killed_and_restarted_reinitialises_on_command(table):
     c = table[0]["companion_restart"]
-    _assert_passed(c)
-    assert _check(c, "vslam init accepted")["ok"]
-    assert _check(c, "vision back after the command")["value"] <= 8.0
+    _assert_figures(c)
+    # the vision came back after the new map, not before it
+    assert _figure(c, "vision back after the command") >= _figure(c, "re-initialised after")
 
 
 def test_lossy_late_onboard_link_keeps_the_hover(table):
     c = table[0]["link_loss_latency"]
-    _assert_passed(c)
-    assert 0.14 <= _check(c, "measured loss")["value"] <= 0.26
-    assert _check(c, "vision delay")["value"] == pytest.approx(0.15, abs=0.01)
+    _assert_figures(c)
+    # 50 ms mocap latency + the 100 ms the link adds, one 10 ms mocap period at most more
+    assert _figure(c, "vision delay") == pytest.approx(0.15, abs=0.01)
 
 
 def test_pressure_step_does_not_move_the_camera_vehicle(table):
-    c = table[0]["baro_step_2m"]
-    _assert_passed(c)
-    assert _check(c, "true height change after the step")["value"] <= 0.1
-    bias = _check(c, "scale EKF's pressure bias took the step")["value"]
-    assert bias == pytest.approx(2.0, abs=0.3)
+    _assert_figures(table[0]["baro_step_2m"])
 
 
 def test_gcs_link_lost_the_mission_goes_on(table):
-    c = table[0]["gcs_link_lost"]
-    _assert_passed(c)
-    assert _check(c, "waypoints reached during the silence")["value"] >= 2
+    _assert_figures(table[0]["gcs_link_lost"])
 
 
 def test_offboard_stream_stopped_holds_then_lands(table):
-    c = table[0]["offboard_stream_stopped"]
-    _assert_passed(c)
-    assert _check(c, "hold after COM_OF_LOSS_T")["ok"]
-    assert _check(c, "land after COM_OF_LAND_T")["ok"]
+    _assert_figures(table[0]["offboard_stream_stopped"])
 
 
 def test_vslam_reset_on_a_leg_reinitialises_and_the_mission_resumes(table):
-    c = table[0]["vslam_reset_waypoint_leg"]
-    _assert_passed(c)
-    assert _check(c, "whole mission flown after the restart")["ok"]
+    _assert_figures(table[0]["vslam_reset_waypoint_leg"])
 
 
 def test_nothing_crashed_and_every_tlog_reads_to_its_end(table):
     for c in table[0].values():
-        assert _check(c, "every process exited cleanly")["ok"], c["name"]
-        assert _check(c, "no traceback")["ok"], c["name"]
-        assert _check(c, "tlog read to its end")["ok"], c["name"]
-        assert math.isfinite(_check(c, "fastest touchdown")["value"])
+        for what in COMMON:
+            assert _holds(_figure(c, what), COMMON[what]), (c["name"], what, _figure(c, what))
