@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any
+
+from wire.mav import MavResult as Result
+from wire.px4_modes import AutoSubMode, MainMode
 
 NAN = float("nan")
 Vec3 = tuple[float, float, float]
@@ -38,39 +40,6 @@ def speed_change_problem(speed_type: float, speed_mps: float) -> tuple[int, str]
             and (speed_mps >= 0.0 or speed_mps in (SPEED_NO_CHANGE, SPEED_DEFAULT))):
         return 2, f"speed {speed_mps:g} m/s: not >0, -1, -2"
     return 0, ""
-
-
-class Result(IntEnum):
-    """MAVLink MAV_RESULT values."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-
-
-class MainMode(IntEnum):
-    """PX4 main modes (custom_mode bits 16..23)."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-
-
-class AutoSubMode(IntEnum):
-    """PX4 AUTO sub modes (custom_mode bits 24..31)."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,7 @@ from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
 from autopilot_shim.params import PARAMS, ParamError, ParamStore, load_params
 from autopilot_shim.quat import quat_yaw
 from autopilot_shim.telemetry import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamSet, Telemetry
-from wire.mav import Encoder, FastCodec, Parser, TlogWriter, mavlink
+from wire.mav import FORCE_DISARM_MAGIC, Encoder, FastCodec, Parser, TlogWriter, mavlink
 from wire.signing import Auth, Signer, SigningKeyError, Verifier, load_key
 
 log = logging.getLogger("autopilot")
@@ -857,7 +857,6 @@ class ShimDaemon:
 
 
 SETPOINT_LIMIT_M = 10_000.0
-FORCE_DISARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: disarm even in flight
 # Command parameters read as integers: a command with NaN or inf there is denied.
 INTEGER_PARAMS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM: (1,),

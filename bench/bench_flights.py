@@ -38,11 +38,11 @@ import numpy as np
 
 from sitl.launcher import TLOG_BASE_USEC
 from wire.mav import Parser, mavlink
+from wire.vio import MAV_COMP_ID_VIO as COMPANION_COMPID
 
 ROOT = Path(__file__).resolve().parent.parent
 HOVER = ROOT / "scenarios" / "hover_indoor.json"
 SHORT_CAMERA = Path(__file__).resolve().parent / "scenarios" / "short_camera.json"
-COMPANION_COMPID = 197
 CAMERA_LATENCY_S = 0.05  # --camera-latency given to every camera run (the launcher default)
 
 

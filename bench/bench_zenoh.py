@@ -4,7 +4,7 @@ The publisher is the companion's own :class:`companion.zenoh_link.ZenohTelemetry
 1, peer mode, listening on a free loopback TCP port, multicast scouting off) in this
 process, fed valid payloads of every topic (``fleet/1/pose``, ``attitude``, ``status``,
 ``battery``, ``vslam``, ``ekf``), each put at its due time at the rates given (default:
-:data:`companion.keys.DEFAULT_RATES_HZ`, 31 messages/s in all; the stress case multiplies
+:data:`wire.zenoh_keys.DEFAULT_RATES_HZ`, 31 messages/s in all; the stress case multiplies
 every rate). The subscribers are separate Zenoh sessions (client mode, connected to the
 publisher over loopback TCP, scouting off), all in one child process so that their
 callbacks do not compete with the publisher for this interpreter; each subscribes to
@@ -64,7 +64,7 @@ def _subscribers(port: int, n: int, conn: Connection) -> None:
     """Child process: ``n`` client sessions on ``fleet/1/*``; reports through ``conn``."""
     import zenoh
 
-    from companion import keys
+    from wire import zenoh_keys as keys
 
     lock = threading.Lock()
     probed = [False] * n
@@ -122,8 +122,8 @@ def fan_out(n_subscribers: int, rate_scale: float = 1.0, window_s: float = 3.0
     """One measurement: ``n_subscribers`` sessions, every default rate x ``rate_scale``, a
     ``window_s`` [s] publishing window. Returns published, lost, lost_fraction,
     latency median/p99 [ms]."""
-    from companion import keys
     from companion.zenoh_link import ZenohTelemetry
+    from wire import zenoh_keys as keys
 
     rates = {t: hz * rate_scale for t, hz in keys.DEFAULT_RATES_HZ.items()}
     port = _free_port()

@@ -40,19 +40,18 @@ from companion.navigator import Navigator, Setpoint, Waypoint
 from companion.scale_ekf import ScaleEkf, ScaleEkfParams, ScaleEkfState, vertical_accel_up_mps2
 from vision.camera import R_BODY_CAM, CameraModel
 from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality, TrackResult
+from wire.mav import MavResult
+from wire.px4_modes import MainMode, split_custom_mode
 from wire.vio import VS_QUAL_CODES, VS_STATE_CODES
 
 NAN = float("nan")
 Vec3 = tuple[float, float, float]
 
-MAV_RESULT_ACCEPTED = 0
 # std of the averaged pressure altitudes of the initial pair [m]: 20+ readings of ~0.1 m
 # noise, plus the sensor's drift between the ground and the first view
 INIT_PRESSURE_STD_M = 0.15
 # readings in the ground's pressure-altitude mean (2 s at 50 Hz)
 GROUND_WINDOW = 100
-MAV_RESULT_TEMPORARILY_REJECTED = 1
-MAV_RESULT_DENIED = 2
 
 
 def pressure_altitude_m(pressure_hpa: float) -> float:
@@ -133,7 +132,7 @@ class CommandOutcome:
     @property
     def ok(self) -> bool:
         """True when accepted."""
-        return self.result == MAV_RESULT_ACCEPTED
+        return self.result == MavResult.ACCEPTED
 
 
 class _Series:
@@ -323,7 +322,7 @@ class CompanionCore:
     @property
     def offboard(self) -> bool:
         """True when the autopilot is in OFFBOARD (PX4 main mode 6)."""
-        return (self.custom_mode >> 16) & 0xFF == 6
+        return split_custom_mode(self.custom_mode)[0] == MainMode.OFFBOARD
 
     def latest_input_usec(self) -> int:
         """Time of the newest IMU sample queued or used [us] (-1: none)."""
@@ -376,39 +375,39 @@ class CompanionCore:
         ``hold_alt_m``: height above the arming point to hold once the map is made [m]
         (NaN: the height the procedure started from)."""
         if math.isfinite(hold_alt_m) and not 0.3 <= hold_alt_m <= 100.0:
-            return CommandOutcome(MAV_RESULT_DENIED,
+            return CommandOutcome(MavResult.DENIED,
                                   f"VSLAM init denied: hold height {hold_alt_m:.1f} m")
         if self.init.active or any(c == "init" for c, _ in self._pending_cmd):
-            return CommandOutcome(MAV_RESULT_DENIED, "VSLAM init denied: already initialising")
+            return CommandOutcome(MavResult.DENIED, "VSLAM init denied: already initialising")
         h = self._height_up_at(self._local.last_t)
         if not self.armed or not (h >= self.p.min_init_height_m):
-            return CommandOutcome(MAV_RESULT_DENIED, "VSLAM init denied: not flying "
+            return CommandOutcome(MavResult.DENIED, "VSLAM init denied: not flying "
                                   f"(armed {self.armed}, height {h:.2f} m)")
         self._pending_cmd.append(("init", climb_m))
         self._hold_alt_m = hold_alt_m
-        return CommandOutcome(MAV_RESULT_ACCEPTED, "VSLAM init accepted")
+        return CommandOutcome(MavResult.ACCEPTED, "VSLAM init accepted")
 
     def command_reset(self) -> CommandOutcome:
         """VSLAM reset: drop the map and the scale; re-initialise at once when flying."""
         self._pending_cmd.append(("reset", NAN))
-        return CommandOutcome(MAV_RESULT_ACCEPTED, "VSLAM reset accepted")
+        return CommandOutcome(MavResult.ACCEPTED, "VSLAM reset accepted")
 
     def command_waypoints(self, waypoints: list[Waypoint]) -> CommandOutcome:
         """Upload a waypoint list (local NED)."""
         self.nav.upload(waypoints)
-        return CommandOutcome(MAV_RESULT_ACCEPTED, f"{len(waypoints)} waypoints uploaded")
+        return CommandOutcome(MavResult.ACCEPTED, f"{len(waypoints)} waypoints uploaded")
 
     def command_start(self) -> CommandOutcome:
         """Fly the uploaded waypoints."""
         why = self.nav.start()
         if why:
-            return CommandOutcome(MAV_RESULT_DENIED, f"Mission denied: {why}")
-        return CommandOutcome(MAV_RESULT_ACCEPTED, "mission started")
+            return CommandOutcome(MavResult.DENIED, f"Mission denied: {why}")
+        return CommandOutcome(MavResult.ACCEPTED, "mission started")
 
     def command_stop(self) -> CommandOutcome:
         """Stop streaming setpoints (the autopilot then holds)."""
         self.nav.stop()
-        return CommandOutcome(MAV_RESULT_ACCEPTED, "setpoint stream stopped")
+        return CommandOutcome(MavResult.ACCEPTED, "setpoint stream stopped")
 
     def apply_commands(self, t_usec: int) -> list[str]:
         """Carry out the commands received since the last call, as of ``t_usec`` (the

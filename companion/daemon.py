@@ -11,7 +11,7 @@ Links:
   protocol's answers (:mod:`companion.mission_server`) and MISSION_ITEM_REACHED.
 - Camera frames: the sim's Zenoh camera (``--camera zenoh``, key ``--camera-key``) or
   OpenCV VideoCapture (``--camera video:SOURCE``).
-- Zenoh telemetry under ``fleet/<sysid>/...`` (:mod:`companion.keys`), with the VSLAM and
+- Zenoh telemetry under ``fleet/<sysid>/...`` (:mod:`wire.zenoh_keys`), with the VSLAM and
   waypoint commands as queryables.
 - ``--sync HOST:PORT`` (SITL at ``--speed 0``): the sim's sync port. The companion is then a
   sync client woken ``--latency`` after each frame's exposure; it answers only when the
@@ -38,7 +38,6 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion import keys
 from companion.alignment import quat_to_rot, rot_to_euler
 from companion.core import (
     CommandOutcome,
@@ -52,6 +51,8 @@ from companion.mission_server import MissionServer, reached_msg
 from companion.navigator import Setpoint, Waypoint
 from companion.timesync import TimeSync
 from vision.camera import CalibrationError, CameraModel, default_calibration_path
+from wire import zenoh_keys as keys
+from wire.px4_modes import MainMode, mode_name
 from wire.vio import (
     MAV_CMD_VSLAM_INIT,
     MAV_CMD_VSLAM_RESET,
@@ -69,8 +70,6 @@ RECORD_COLUMNS = (
     "bias_m", "bias_var", "converged", "keyframes", "map_points", "track_s", "resets",
     "baro_alt_m", "vision_sent", "vpe_x", "vpe_y", "vpe_z", "h_v")
 
-PX4_OFFBOARD = 6
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 # SET_POSITION_TARGET_LOCAL_NED type_mask: position only (+ yaw when set)
 _IGNORE_VEL = 0b111 << 3
 _IGNORE_ACC = 0b111 << 6
@@ -103,20 +102,6 @@ class _Mav:
             else:
                 out.append(m)
         return out
-
-
-_PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-             7: "STABILIZED"}
-_PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """PX4's mode name of a HEARTBEAT custom_mode (main << 16 | sub << 24)."""
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    name = _PX4_MAIN.get(main, f"MODE{main}")
-    if main == 4:
-        name += "." + _PX4_AUTO.get(sub, str(sub))
-    return name
 
 
 def _hostport(s: str) -> tuple[str, int]:
@@ -393,7 +378,7 @@ class CompanionDaemon:
         if out.request_offboard:
             self.send(mavlink.MAVLink_command_long_message(
                 self.sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
-                MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD, 0, 0, 0, 0, 0))
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MainMode.OFFBOARD, 0, 0, 0, 0, 0))
         self._status(out.time_usec)
 
     def _send_setpoint(self, t_usec: int, sp: Setpoint) -> None:
@@ -450,7 +435,7 @@ class CompanionDaemon:
             r, pi, y = rot_to_euler(quat_to_rot(q))  # type: ignore[arg-type]
             pubs.append(("attitude", {"q_wxyz": list(q), "roll_rad": r,  # type: ignore[call-overload]
                                       "pitch_rad": pi, "yaw_rad": y}))
-        pubs.append(("status", {"mode": px4_mode_name(core.custom_mode), "armed": core.armed,
+        pubs.append(("status", {"mode": mode_name(core.custom_mode), "armed": core.armed,
                                 "landed_state": self._state_cache["landed"]}))
         bat = self._state_cache["battery"]
         if bat is not None:

@@ -4,7 +4,7 @@ Both sources give :class:`Frame` (a (H, W) uint8 grey image and its exposure tim
 the autopilot's clock) through one interface, :class:`FrameSource`:
 
 - :class:`ZenohFrameSource` subscribes to a camera key of the sim. The payload is the sim's
-  documented camera frame (``sim/keys.py``): a 24-byte little-endian header
+  documented camera frame (:mod:`wire.zenoh_keys`): a 24-byte little-endian header
   ``"<4sHHQII"`` = (b"MFCF", version 1, pixel format 0 = mono8, exposure time [us, sim
   clock], width, height), then the pixels row-major. The sim's clock is the autopilot's in
   lockstep. Malformed payloads are dropped and counted.

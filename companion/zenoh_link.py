@@ -1,5 +1,5 @@
 """The companion's Zenoh link: rate-limited telemetry, latest-value queries, liveliness and
-command queryables (keys and payloads: :mod:`companion.keys`).
+command queryables (keys and payloads: :mod:`wire.zenoh_keys`).
 
 :class:`TelemetryScheduler` is the pure core (which topics are due at a time ``now_s``);
 :class:`ZenohTelemetry` is the shell around one Zenoh session.
@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from companion import keys
+from wire import zenoh_keys as keys
 
 #: A command handler: the validated query payload -> the reply (``{"result", "message"}``).
 CommandHandler = Callable[[dict[str, Any]], dict[str, Any]]
@@ -182,7 +182,7 @@ class ZenohTelemetry:
         """Publish telemetry ``topic`` if it is due at ``now_s`` (default: ``clock()``) or
         ``force``; either way it becomes the latest value that queries get.
 
-        ``payload``: the topic's fields and ``time_usec`` (see :mod:`companion.keys`); this
+        ``payload``: the topic's fields and ``time_usec`` (see :mod:`wire.zenoh_keys`); this
         adds ``schema``, ``key`` and ``stamp_unix_s``. NaN becomes null. Returns True when
         put on Zenoh. Raises :class:`keys.PayloadError` (naming the field) if the payload
         does not match the topic's schema, and nothing is stored or sent.

@@ -31,7 +31,6 @@ from gcs_cli.dashboard import add_dashboard_parser
 from gcs_cli.log_cli import add_log_parser
 from gcs_cli.vehicle import (
     MAV_COMP_ID_VIO,
-    SIGNING_KEY_ENV,
     Action,
     Connection,
     Mission,
@@ -43,9 +42,9 @@ from gcs_cli.vehicle import (
     VehicleStatus,
     Vslam,
     VslamStatus,
-    load_signing_key,
 )
 from wire.px4_modes import ALIASES, mode_names
+from wire.signing import KEY_ENV, load_key
 
 EXIT_OK = 0
 EXIT_REFUSED = 1
@@ -105,7 +104,7 @@ def _vehicle(handler: Handler, default_timeout_s: float) -> Callable[[argparse.N
             return _fail(args, "invalid_argument", f"--timeout {timeout_s}: must be > 0", "",
                          EXIT_USAGE)
         try:
-            key = load_signing_key(getattr(args, "signing_key_file", None))
+            key = load_key(getattr(args, "signing_key_file", None))
         except ValueError as exc:
             return _fail(args, "invalid_argument", f"signing key: {exc}", "", EXIT_USAGE)
         try:
@@ -144,7 +143,7 @@ def add_common_options(p: argparse.ArgumentParser, suppress: bool) -> None:
                    help="machine-readable output (one JSON object)")
     p.add_argument("--signing-key-file", default=d(None), metavar="FILE",
                    help="sign the link (MAVLink 2 signing) with the 32-byte key in FILE (64 "
-                        f"hex digits or base64); default: ${SIGNING_KEY_ENV} if set")
+                        f"hex digits or base64); default: ${KEY_ENV} if set")
 
 
 def _common_parent() -> argparse.ArgumentParser:
@@ -427,7 +426,7 @@ def _record(args: argparse.Namespace) -> int:
     end_s = time.monotonic() + args.duration if args.duration else math.inf
     interrupted = False
     try:
-        key = load_signing_key(getattr(args, "signing_key_file", None))
+        key = load_key(getattr(args, "signing_key_file", None))
     except ValueError as exc:
         return _fail(args, "invalid_argument", f"signing key: {exc}", "", EXIT_USAGE)
     try:

@@ -3,7 +3,7 @@
 :class:`DashboardModel` is the pure core: it is fed arrivals (``update(now_s, key,
 payload)``) and liveliness changes and gives a JSON-ready :meth:`DashboardModel.snapshot`;
 :func:`render` turns a snapshot into rich tables; :class:`FleetWatcher` is the Zenoh shell.
-Keys and payloads are the companion's public contract, :mod:`companion.keys`.
+Keys and payloads are the companion's public contract, :mod:`wire.zenoh_keys`.
 
 ``gcs dashboard`` shows the view live (Ctrl-C ends it); ``gcs dashboard --once --json
 [--wait S]`` prints one snapshot (latest values queried at once, then S seconds of
@@ -29,7 +29,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from companion import keys
+from wire import zenoh_keys as keys
 
 #: A topic is stale after this many of its expected periods without an update...
 STALE_PERIODS = 3.0

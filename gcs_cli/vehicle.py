@@ -22,8 +22,6 @@ position is latitude/longitude [deg] and altitude AMSL [m].
 
 from __future__ import annotations
 
-import base64
-import binascii
 import math
 import os
 import struct
@@ -39,7 +37,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from gcs_cli import plan  # noqa: E402
-from wire.px4_modes import custom_mode_of, mode_name  # noqa: E402
+from wire.mav import FORCE_DISARM_MAGIC, MavResult  # noqa: E402
+from wire.px4_modes import custom_mode, custom_mode_of, mode_name  # noqa: E402
+from wire.signing import KEY_LEN, timestamp_of  # noqa: E402
 from wire.vio import (  # noqa: E402
     MAV_CMD_VSLAM_INIT,
     MAV_CMD_VSLAM_RESET,
@@ -55,14 +55,9 @@ GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER, as QGroundControl
 AUTOPILOT_COMPID = 1
 RESEND_S = 1.0  # re-send a command or protocol message after this long without an answer
 REASON_WAIT_S = 0.3  # after a refusal, wait this long for the STATUSTEXT that says why
-MAV_RESULTS = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-               4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
 LANDED_STATES = {0: "unknown", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
-FORCE_DISARM_MAGIC = 21196.0
 VS_STATE_NAMES = {v: k for k, v in VS_STATE_CODES.items()}
 VS_QUAL_NAMES = {v: k for k, v in VS_QUAL_CODES.items()}
-SIGNING_KEY_ENV = "MONOFLIGHT_SIGNING_KEY"  # the same variable the autopilot reads
-SIGNING_EPOCH_UNIX_S = 1_420_070_400  # MAVLink signing timestamps count from 2015-01-01
 
 
 class Result(Enum):
@@ -84,9 +79,21 @@ class Result(Enum):
     @staticmethod
     def of_mav_result(code: int) -> Result:
         """The Result of a COMMAND_ACK ``result`` (MAV_RESULT)."""
-        return {0: Result.SUCCESS, 1: Result.TEMPORARILY_REJECTED, 2: Result.DENIED,
-                3: Result.UNSUPPORTED, 4: Result.FAILED, 5: Result.IN_PROGRESS,
-                6: Result.CANCELLED}.get(code, Result.FAILED)
+        of: dict[int, Result] = {
+            MavResult.ACCEPTED: Result.SUCCESS,
+            MavResult.TEMPORARILY_REJECTED: Result.TEMPORARILY_REJECTED,
+            MavResult.DENIED: Result.DENIED, MavResult.UNSUPPORTED: Result.UNSUPPORTED,
+            MavResult.FAILED: Result.FAILED, MavResult.IN_PROGRESS: Result.IN_PROGRESS,
+            MavResult.CANCELLED: Result.CANCELLED}
+        return of.get(code, Result.FAILED)
+
+
+def _mav_result_name(code: int) -> str:
+    """MAV_RESULT name of ``code`` (``ACCEPTED``, ...), the number itself if unknown."""
+    try:
+        return MavResult(code).name
+    except ValueError:
+        return str(code)
 
 
 class VehicleError(Exception):
@@ -127,41 +134,6 @@ class VslamError(VehicleError):
 
 
 # -- the link ----------------------------------------------------------------------------
-def parse_signing_key(text: str, source: str) -> bytes:
-    """A 32-byte MAVLink 2 signing key from 64 hex digits or base64 (whitespace ignored);
-    ValueError naming ``source`` otherwise."""
-    s = "".join(text.split())
-    if len(s) == 64 and all(c in "0123456789abcdefABCDEF" for c in s):
-        return bytes.fromhex(s)
-    try:
-        raw = base64.b64decode(s, validate=True)
-    except (binascii.Error, ValueError):
-        raw = b""
-    if len(raw) != 32:
-        raise ValueError(f"{source}: not a 32-byte signing key (expected 64 hex digits or "
-                         "the base64 of 32 bytes)")
-    return raw
-
-
-def load_signing_key(path: str | None, env: dict[str, str] | None = None) -> bytes | None:
-    """The signing key from the file ``path``, else from the environment variable
-    :data:`SIGNING_KEY_ENV`; None when neither is given. ValueError naming the file or
-    variable when it is unusable. (Never from a command-line literal: command lines are
-    visible to every user of the machine.)"""
-    if path is not None:
-        try:
-            text = Path(path).read_text(encoding="ascii")
-        except OSError as exc:
-            raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
-        except UnicodeDecodeError:
-            raise ValueError(f"{path}: not a text file (expected hex or base64)") from None
-        return parse_signing_key(text, str(path))
-    value = (os.environ if env is None else env).get(SIGNING_KEY_ENV)
-    if value is None:
-        return None
-    return parse_signing_key(value, f"environment variable {SIGNING_KEY_ENV}")
-
-
 def normalize_url(url: str) -> str:
     """The pymavlink form of a connection URL.
 
@@ -249,9 +221,10 @@ class Connection:
             raise LinkError(Result.CONNECTION_ERROR,
                             f"cannot open {url}: {exc.strerror or exc}") from None
         if signing_key is not None:
-            if len(signing_key) != 32:
+            if len(signing_key) != KEY_LEN:
                 self._conn.close()
-                raise LinkError(Result.INVALID_ARGUMENT, "signing key: 32 bytes expected")
+                raise LinkError(Result.INVALID_ARGUMENT,
+                                f"signing key: {len(signing_key)} bytes, expected {KEY_LEN}")
             # MAVLink 2 signing: everything sent is signed, unsigned or wrongly signed
             # messages from the vehicle are dropped (pymavlink checks them). The link id
             # differs per process, so that two gcs commands at once are separate streams
@@ -259,7 +232,7 @@ class Connection:
             self._conn.setup_signing(
                 signing_key, sign_outgoing=True, allow_unsigned_callback=None,
                 link_id=os.getpid() & 0xFF,
-                initial_timestamp=int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000))
+                initial_timestamp=timestamp_of(time.time()))
         self.signed = signing_key is not None
         self.heartbeat: Any = None  # the autopilot's last HEARTBEAT
         self.latest: dict[str, Any] = {}  # the autopilot's last message of each type
@@ -456,7 +429,7 @@ def _check(ack: CommandAck, what: str, error: type[VehicleError]) -> None:
     if ack.result == Result.TIMEOUT:
         raise error(Result.TIMEOUT, f"{what}: no answer (COMMAND_ACK) from the vehicle",
                     ack.reason)
-    raise error(ack.result, f"{what} refused ({MAV_RESULTS.get(ack.mav_result, ack.mav_result)})",
+    raise error(ack.result, f"{what} refused ({_mav_result_name(ack.mav_result)})",
                 ack.reason)
 
 
@@ -708,7 +681,7 @@ class Action:
         deadline = t0 + timeout_s
         self.conn.wait_vehicle(timeout_s)
         self._command("disarming", M.MAV_CMD_COMPONENT_ARM_DISARM,
-                      (0.0, FORCE_DISARM_MAGIC if force else 0.0), deadline)
+                      (0.0, float(FORCE_DISARM_MAGIC) if force else 0.0), deadline)
         self._wait_heartbeat(lambda m: not _armed(m), deadline, "disarmed HEARTBEAT")
         return self._report("disarm", "disarmed" + (" (forced)" if force else ""), t0)
 
@@ -803,7 +776,7 @@ class Action:
         t0 = time.monotonic()
         deadline = t0 + timeout_s
         self.conn.wait_vehicle(timeout_s)
-        want = (main << 16) | (sub << 24)
+        want = custom_mode(main, sub)
         target = mode_name(want)
         self._command(f"mode {target}", M.MAV_CMD_DO_SET_MODE,
                       (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub), deadline)

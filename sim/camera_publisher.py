@@ -2,7 +2,7 @@
 
 A shell around the pure :class:`sim.camera.CameraRenderer`: ``due(time_usec)`` says when
 a frame is to be taken (``rate_hz`` on the sim clock), ``capture(truth)`` renders it from
-the true pose and publishes it on :func:`sim.keys.camera_frame_key`.
+the true pose and publishes it on :func:`wire.zenoh_keys.camera_frame_key`.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import numpy as np
 import zenoh
 
 from sim.camera import CameraFrame, CameraRenderer
-from sim.keys import camera_frame_key, zenoh_config
 from sim.plant import Truth
 from sim.world import PoorRegion, WorldConfig, make_world
 from vision.camera import CameraModel
+from wire.zenoh_keys import camera_frame_key, zenoh_config
 
 #: a camera lower than this over the ground [m] sees nothing: its lens is on the ground
 LENS_ON_GROUND_M = 0.01
@@ -43,7 +43,7 @@ class CameraPublisher:
         self.period_usec = int(round(1e6 / rate_hz))
         self.next_usec = 0
         self.key = camera_frame_key(name)
-        self.session = zenoh.open(zenoh_config(listen, connect))
+        self.session = zenoh.open(zenoh_config(listen=listen, connect=connect))
         self.publisher = self.session.declare_publisher(self.key)
         self.published = 0
 

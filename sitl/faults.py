@@ -53,9 +53,6 @@ from sim.config import ConfigError
 from sim.scenario import Scenario, load_scenario
 from sitl.launcher import (
     CAMERA_INIT_S,
-    MAV_CMD_VSLAM_INIT,
-    MAV_CMD_VSLAM_RESET,
-    MAV_COMP_ID_VIO,
     PILOT_AFTER_INIT_S,
     TLOG_BASE_USEC,
     Child,
@@ -69,10 +66,12 @@ from sitl.launcher import (
 )
 from sitl.report import build_report
 from wire.mav import mavlink
+from wire.px4_modes import AutoSubMode, MainMode, mode_name
+from wire.vio import MAV_CMD_VSLAM_INIT, MAV_CMD_VSLAM_RESET, MAV_COMP_ID_VIO
 
-PX4_OFFBOARD = 6
-PX4_AUTO, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_AUTO_LAND = 4, 3, 4, 5, 6
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+PX4_OFFBOARD = MainMode.OFFBOARD
+PX4_AUTO, PX4_AUTO_RTL, PX4_AUTO_LAND = MainMode.AUTO, AutoSubMode.RTL, AutoSubMode.LAND
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 TOUCHDOWN_MAX_MPS = 1.0  # a touchdown faster than this (descent, from the truth) is hard
 TILT_MAX_DEG = 60.0
 OFFBOARD_PERIOD_US = 50_000  # the driver's setpoint stream: 20 Hz
@@ -542,16 +541,6 @@ class Flight:
                 break
             mode = m
         return mode
-
-
-def mode_name(custom_mode: int) -> str:
-    """PX4's name of a custom_mode (main << 16 | sub << 24)."""
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-             7: "STABILIZED"}
-    subs = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-    n = names.get(main, f"MODE{main}")
-    return f"{n}.{subs.get(sub, sub)}" if main == 4 else n
 
 
 def _load_record(path: Path) -> dict[str, np.ndarray] | None:

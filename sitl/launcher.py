@@ -31,15 +31,11 @@ from sitl.experiments import add_experiments_parser, run_experiments
 from sitl.report import build_report
 from vision.camera import default_calibration_path
 from wire.mav import Encoder, Parser, mavlink
+from wire.px4_modes import MainMode
+from wire.vio import MAV_CMD_VSLAM_INIT, MAV_CMD_VSLAM_RESET, MAV_COMP_ID_VIO
 
 TLOG_BASE_USEC = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: fixed, so logs repeat
 DEFAULT_CALIB = default_calibration_path()
-PX4_ALTCTL = 2
-# The companion's MAVLink contract (wire/vio.py), repeated here so that the sim
-# does not import the companion: VSLAM init to component 197.
-MAV_COMP_ID_VIO = 197
-MAV_CMD_VSLAM_INIT = 31010
-MAV_CMD_VSLAM_RESET = 31011
 VSLAM_INIT_AFTER_S = 5.0  # camera runs: VSLAM init this long after the take-off command
 # The safety pilot of camera runs (ScenarioDriver._pilot): stick gains on what it sees, the
 # acceleration of full stick (the autopilot's MPC_ACC_HOR_MAX), its input rate, and how long
@@ -313,7 +309,7 @@ class ScenarioDriver:
         sc = self.sc
         us = int(round(t_s * 1e6))
         if self.stage == "altctl":  # camera runs: no position before VSLAM, fly on height
-            res = self.command(t_s, mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_ALTCTL)
+            res = self.command(t_s, mavlink.MAV_CMD_DO_SET_MODE, 1, MainMode.ALTCTL)
             if res != mavlink.MAV_RESULT_ACCEPTED:
                 raise LaunchError(f"altitude mode refused (result {res})")
             self.stage = "arm"

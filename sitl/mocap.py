@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from wire.mav import Encoder, Parser, mavlink
+from wire.vio import MAV_COMP_ID_VIO
 
-MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY = 197
 #: TIMESYNC's message id as it stands in a MAVLink 2 header (bytes 7-9, little-endian): a
 #: datagram without these three bytes holds no TIMESYNC frame and is not parsed
 _TIMESYNC_ID_V2 = mavlink.MAVLINK_MSG_ID_TIMESYNC.to_bytes(3, "little")
@@ -55,7 +55,7 @@ class MocapSource:
     def __init__(self, noise_m: float, seed: int, sysid: int = 1) -> None:
         self.noise_m = noise_m
         self.rng = np.random.default_rng(seed)
-        self.enc = Encoder(sysid, MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY)
+        self.enc = Encoder(sysid, MAV_COMP_ID_VIO)
         self.sent = 0
         self.sync_seq = 0
         self.retries = 0  # TIMESYNC requests sent again (their answer was late or lost)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import struct
+from enum import IntEnum
 from pathlib import Path
 from typing import BinaryIO
 
@@ -17,7 +18,24 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 _CRC_EXTRA: dict[int, bytes] = {mid: bytes((cls.crc_extra,))
                                 for mid, cls in mavlink.mavlink_map.items()}
 
-__all__ = ["mavlink", "Encoder", "FastCodec", "Parser", "TlogWriter", "FAST_IDS"]
+__all__ = ["mavlink", "Encoder", "FastCodec", "Parser", "TlogWriter", "FAST_IDS", "MavResult",
+           "FORCE_DISARM_MAGIC"]
+
+
+class MavResult(IntEnum):
+    """MAVLink MAV_RESULT (a COMMAND_ACK's ``result``), pymavlink's numbers."""
+
+    ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+    TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    DENIED = mavlink.MAV_RESULT_DENIED
+    UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+    FAILED = mavlink.MAV_RESULT_FAILED
+    IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
+    CANCELLED = 6  # MAV_RESULT_CANCELLED: newer than this pymavlink dialect
+
+
+#: MAV_CMD_COMPONENT_ARM_DISARM ``param2`` that makes PX4 disarm even in flight.
+FORCE_DISARM_MAGIC = 21196
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")

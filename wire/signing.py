@@ -56,21 +56,32 @@ class SigningKeyError(ValueError):
     """A signing key that cannot be used; the message names the file or variable."""
 
 
+_HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
+
+
 def parse_key(text: str, source: str) -> bytes:
     """A 32-byte key from ``text``: 64 hex digits, or base64 of 32 bytes (whitespace is
-    ignored). ``source`` names where it came from, for the error message."""
+    ignored). ``source`` names where it came from.
+
+    The one parser of signing keys in the project. Raises :class:`SigningKeyError`, whose
+    message starts with ``source`` and says what is wrong: empty, the wrong number of hex
+    digits, base64 of the wrong number of bytes, or neither hex nor base64."""
     s = "".join(text.split())
+    expected = f"expected {KEY_LEN} bytes as {2 * KEY_LEN} hex digits or base64"
     if not s:
-        raise SigningKeyError(f"{source}: empty (expected 32 bytes as 64 hex digits or base64)")
-    if len(s) == 2 * KEY_LEN and all(c in "0123456789abcdefABCDEF" for c in s):
+        raise SigningKeyError(f"{source}: empty ({expected})")
+    if all(c in _HEX_DIGITS for c in s):
+        # base64 of 32 bytes ends in "=", so hex digits alone can only be a hex key
+        if len(s) != 2 * KEY_LEN:
+            raise SigningKeyError(f"{source}: {len(s)} hex digits ({expected})")
         return bytes.fromhex(s)
     try:
         raw = base64.b64decode(s, validate=True)
     except (binascii.Error, ValueError):
-        raw = b""
+        raise SigningKeyError(f"{source}: neither hex digits nor base64 ({expected})") from None
     if len(raw) != KEY_LEN:
-        raise SigningKeyError(f"{source}: not a 32-byte key (expected 64 hex digits or the "
-                              f"base64 of 32 bytes)")
+        raise SigningKeyError(f"{source}: {len(s)} characters of base64 decode to "
+                              f"{len(raw)} bytes ({expected})")
     return raw
 
 

@@ -149,7 +149,7 @@ def test_zenoh_fan_out_counts_every_published_message():
 
 
 def bench_zenoh_default_rates():
-    from companion.keys import DEFAULT_RATES_HZ
+    from wire.zenoh_keys import DEFAULT_RATES_HZ
     return list(DEFAULT_RATES_HZ.values())
 
 

@@ -16,8 +16,8 @@ import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion import keys
 from companion.zenoh_link import TelemetryRates, TelemetryScheduler, ZenohTelemetry
+from wire import zenoh_keys as keys
 
 RATES = {"pose": 10.0, "attitude": 10.0, "status": 2.0, "battery": 1.0, "vslam": 4.0,
          "ekf": 4.0}

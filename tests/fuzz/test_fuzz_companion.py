@@ -20,13 +20,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion import keys
 from companion.daemon import CompanionDaemon, build_parser
 from companion.frames import FRAME_HEADER, FRAME_MAGIC, ZenohFrameSource, decode_frame
 from companion.zenoh_link import ZenohTelemetry
 from tests.fuzz.conftest import fuzz_settings
 from tests.fuzz.strategies import datagrams, hostile_floats, message_of, messages, pack
 from vision.camera import CameraModel, default_calibration_path
+from wire import zenoh_keys as keys
 from wire.mav import mavlink
 
 M = mavlink

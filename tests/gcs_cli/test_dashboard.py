@@ -12,10 +12,10 @@ import time
 import pytest
 from rich.console import Console
 
-from companion import keys
 from companion.zenoh_link import ZenohTelemetry
 from gcs_cli.cli import main
 from gcs_cli.dashboard import DashboardModel, render
+from wire import zenoh_keys as keys
 
 
 def payload(topic: str, sysid: int = 1, t_s: float = 0.0, **changes) -> dict:

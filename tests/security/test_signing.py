@@ -164,6 +164,39 @@ def test_bad_keys_are_refused_naming_the_source(text):
         parse_key(text, "mykey.txt")
 
 
+@pytest.mark.parametrize("text, what", [
+    ("", "empty"),
+    (" \n\t", "empty"),
+    ("00" * 31, "62 hex digits"),
+    ("00" * 33, "66 hex digits"),
+    ("0" * 63, "63 hex digits"),
+    (base64.b64encode(b"x" * 31).decode(), "decode to 31 bytes"),
+    (base64.b64encode(b"x" * 33).decode(), "decode to 33 bytes"),
+    ("zz" * 32, "decode to 48 bytes"),
+    ("not-a-key!", "neither hex digits nor base64"),
+    (base64.b64encode(b"x" * 32).decode().rstrip("="), "neither hex digits nor base64"),
+])
+def test_a_bad_key_is_refused_saying_what_is_wrong(text, what):
+    with pytest.raises(SigningKeyError) as err:
+        parse_key(text, "mykey.txt")
+    msg = str(err.value)
+    assert msg.startswith("mykey.txt: ") and what in msg
+    assert "expected 32 bytes as 64 hex digits or base64" in msg
+
+
+def test_the_ground_station_reads_keys_with_the_same_parser(tmp_path, monkeypatch):
+    """One parser: the gcs command line loads its key through wire.signing (the stricter
+    rules, the same messages), never a copy of its own."""
+    from gcs_cli import cli
+
+    assert cli.load_key is load_key and cli.KEY_ENV == KEY_ENV
+    bad = tmp_path / "gcs.key"
+    bad.write_text("00" * 31)
+    monkeypatch.delenv(KEY_ENV, raising=False)
+    with pytest.raises(SigningKeyError, match=r"gcs.key: 62 hex digits"):
+        cli.load_key(str(bad))
+
+
 def test_load_key_reads_the_file_first_then_the_environment(tmp_path):
     f = tmp_path / "key.hex"
     f.write_text(KEY.hex() + "\n")

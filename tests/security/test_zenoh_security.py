@@ -24,8 +24,8 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from companion import keys  # noqa: E402
 from companion.zenoh_link import ZenohTelemetry  # noqa: E402
+from wire import zenoh_keys as keys  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SECURE = ROOT / "docker" / "zenoh_secure"

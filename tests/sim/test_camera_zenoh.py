@@ -10,8 +10,8 @@ import time
 import zenoh
 
 from sim.camera import CameraFrame
-from sim.keys import camera_frame_key, zenoh_config
 from wire.mav import Encoder, Parser, mavlink
+from wire.zenoh_keys import camera_frame_key, zenoh_config
 
 
 def free_tcp():

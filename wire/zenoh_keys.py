@@ -1,11 +1,21 @@
-"""Every Zenoh key the companion uses, its payload schema, and the shared Zenoh flags.
+"""Every Zenoh key of monoflight, its payload schema and codec, and the shared Zenoh flags.
 
-This module is the companion's public Zenoh contract: ground tools (``gcs_cli``) import it;
-of the companion it imports only the other contract module, :mod:`wire.vio`
-(the VSLAM state and quality names are the same on MAVLink and Zenoh).
+This module is the project's one Zenoh contract: the sim's camera frames, the companion's
+fleet telemetry and commands. The sim, the companion and the ground tools (``gcs_cli``)
+import it; of the project it imports only :mod:`wire.vio` (the VSLAM state and quality
+names are the same on MAVLink and Zenoh).
 
-Keys (``<sysid>`` is the vehicle's MAVLink system id, 1..255)
--------------------------------------------------------------
+The sim's camera
+----------------
+
+``sim/camera/<name>/frame`` (:func:`camera_frame_key`)
+    One camera frame per sample. Payload: :meth:`sim.camera.CameraFrame.encode`:
+    a 24-byte little-endian header ``struct "<4sHHQII"`` = (b"MFCF", version 1,
+    pixel format 0 = mono8, exposure time [us, sim clock, middle of the exposure],
+    width, height), then width x height bytes, row-major, top row first.
+
+The companion's fleet keys (``<sysid>`` is the vehicle's MAVLink system id, 1..255)
+-----------------------------------------------------------------------------------
 
 Telemetry, put by the companion at the rates of :data:`DEFAULT_RATES_HZ` (configurable) and
 answered at once, with the latest value of each key, by a queryable on ``fleet/<sysid>/**``
@@ -108,6 +118,7 @@ VSLAM_QUALITIES: tuple[str, ...] = tuple(sorted(VS_QUAL_CODES, key=VS_QUAL_CODES
 REPLY_RESULTS: tuple[str, ...] = (
     "accepted", "denied", "failed", "temporarily_rejected", "in_progress", "unsupported")
 
+CAMERA_FRAME = "sim/camera/{name}/frame"
 FLEET_ALL = "fleet/*/**"
 ALIVE_ALL = "fleet/*/alive"
 JSON_ENCODING = "application/json"
@@ -123,6 +134,11 @@ class ZenohConfigError(ValueError):
 
 
 # ---------------------------------------------------------------------------------- keys
+
+
+def camera_frame_key(name: str = "down") -> str:
+    """Zenoh key of the sim's camera ``name``'s frames (``sim/camera/<name>/frame``)."""
+    return CAMERA_FRAME.format(name=name)
 
 
 def _check_sysid(sysid: int) -> int:
