@@ -3,6 +3,7 @@ noise, blur, determinism, the poor regions and the frame payload."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import cv2
@@ -40,25 +41,70 @@ def _centroid(img):
     return np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
 
 
+# -- the reference projection, independent of vision.camera.CameraModel: the calibration
+# file read as JSON, the mounting stated as axes, the rotation by OpenCV (Rodrigues), the
+# pinhole part by cv2.projectPoints and PTAM's ATAN (FOV) distortion written out here
+CAL_JSON = json.loads(default_calibration_path().read_text())
+# camera x (image right) = body y (right wing), camera y (image down) = body -x (to the
+# tail), camera z (optical axis) = body z (down): columns are the camera axes in the body
+BODY_FROM_CAM = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def reference_pixel(point_ned, pos_ned, axis, angle_rad):
+    """Where the point should appear: NED point, camera at ``pos_ned`` on a vehicle rotated
+    by ``angle_rad`` about ``axis`` (body to NED)."""
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    ned_from_body, _ = cv2.Rodrigues(a * angle_rad)
+    cam_from_ned = (ned_from_body @ BODY_FROM_CAM).T
+    rvec, _ = cv2.Rodrigues(cam_from_ned)
+    tvec = -cam_from_ned @ np.asarray(pos_ned, float)
+    xy, _ = cv2.projectPoints(np.asarray([point_ned], float), rvec, tvec, np.eye(3), None)
+    x, y = xy.reshape(2)  # normalised pinhole coordinates X/Z, Y/Z
+    w = CAL_JSON["w"]
+    r_u = math.hypot(x, y)
+    r_d = math.atan(2.0 * r_u * math.tan(w / 2.0)) / w  # FOV model (Devernay, Faugeras)
+    k = r_d / r_u if r_u > 0 else 2.0 * math.tan(w / 2.0) / w
+    return np.array([CAL_JSON["cx"] + CAL_JSON["fx"] * k * x,
+                     CAL_JSON["cy"] + CAL_JSON["fy"] * k * y])
+
+
+def _quat(axis, angle_rad):
+    return _q(axis, angle_rad) if angle_rad else LEVEL
+
+
 @pytest.mark.parametrize(
-    ("pos", "q"),
+    ("pos", "axis", "angle_deg", "dot"),
     [
-        ((0.3, -0.2, -1.5), LEVEL),
-        ((0.0, 0.0, -2.0), _q([0, 0, 1], math.radians(70))),
-        ((-0.4, 0.5, -1.2), _q([1, 0.4, 0.3], math.radians(18))),
+        ((0.3, -0.2, -1.5), (0, 0, 1), 0.0, (0.5, 0.25)),
+        ((0.0, 0.0, -2.0), (0, 0, 1), 70.0, (0.5, 0.25)),
+        ((-0.4, 0.5, -1.2), (1, 0.4, 0.3), 18.0, (0.5, 0.25)),
+        ((0.0, 0.0, -1.0), (0, 0, 1), 0.0, (0.4, 1.4)),  # far out: 56 deg off the axis
+        ((0.2, 0.1, -0.8), (0.3, -1, 0), 25.0, (-0.3, 0.6)),
     ],
 )
-def test_ground_point_lands_where_the_camera_model_projects_it(pos, q):
-    world = _dot_world(dots_ne_m=((0.5, 0.25),))
+def test_ground_point_lands_where_the_reference_projection_puts_it(pos, axis, angle_deg, dot):
+    world = _dot_world(dots_ne_m=(dot,))
     ren = CameraRenderer(CAL, world, seed=0, noise_std=0.0, sky_value=0)
+    q = _quat(axis, math.radians(angle_deg))
     img = ren.render(np.array(pos), q)
-    r_ned_cam = quat_to_rot(q) @ R_BODY_CAM
-    p_cam = r_ned_cam.T @ (np.array([0.5, 0.25, 0.0]) - np.array(pos))
-    expected = CAL.project(p_cam[None])[0]
+    expected = reference_pixel((*dot, 0.0), pos, axis, math.radians(angle_deg))
+    assert 20 < expected[0] < CAL_JSON["width"] - 20 and 20 < expected[1] < CAL_JSON["height"] - 20
     np.testing.assert_allclose(_centroid(img), expected, atol=0.6)
     # ground_point inverts it
     g = ren.ground_point(np.array(pos), q, expected[None])[0]
-    np.testing.assert_allclose(g, [0.5, 0.25, 0.0], atol=1e-9)
+    np.testing.assert_allclose(g, [*dot, 0.0], atol=1e-6)
+
+
+def test_the_reference_projection_is_the_calibrations_model():
+    """The reference and vision.camera agree (the renderer is checked against the
+    reference above, so a change in either shows up in one of the two tests)."""
+    pts = [((0.5, 0.25, 0.0), (0.3, -0.2, -1.5), (0, 0, 1), 0.0),
+           ((1.2, -0.9, 0.0), (0.0, 0.0, -1.0), (1, 0.4, 0.3), math.radians(18))]
+    for p, pos, axis, ang in pts:
+        r_ned_cam = quat_to_rot(_quat(axis, ang)) @ R_BODY_CAM
+        p_cam = r_ned_cam.T @ (np.array(p) - np.array(pos))
+        np.testing.assert_allclose(CAL.project(p_cam[None])[0],
+                                   reference_pixel(p, pos, axis, ang), atol=1e-6)
 
 
 def test_mounting_north_is_image_top_and_east_is_image_right():

@@ -1,13 +1,15 @@
 """3D objects in the rendered world: boxes and cylinders on the ground, ray cast per pixel.
 
 The reference for "where the object should appear" is independent of the renderer's ray
-casting: every sampled pixel's ray (``CameraModel.unproject``, the inverse of the
-projection) is marched in 2 cm steps from the camera and the first step inside a solid
+casting and of ``vision.camera``: every sampled pixel's ray (the calibration file's ATAN
+model inverted here, the mounting stated as axes, the attitude turned by OpenCV's
+Rodrigues) is marched in 2 cm steps from the camera and the first step inside a solid
 (``WorldObject.contains``) is bisected down to 0.1 mm.
 """
 
 from __future__ import annotations
 
+import json
 import math
 
 import cv2
@@ -45,9 +47,34 @@ def _flat_world(objects, greys, n=256):
     return World(cfg, ground, obj)
 
 
+CAL_JSON = json.loads(default_calibration_path().read_text())
+# camera x = body y (right wing), camera y = body -x (tail), camera z = body z (down)
+BODY_FROM_CAM = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def reference_rays_ned(pixels, q):
+    """Unit NED rays of ``pixels`` (N, 2) for attitude ``q`` [w, x, y, z]: the ATAN (FOV)
+    model's inverse r_u = tan(r_d w) / (2 tan(w / 2)), written here."""
+    px = np.asarray(pixels, float).reshape(-1, 2)
+    xd = (px[:, 0] - CAL_JSON["cx"]) / CAL_JSON["fx"]
+    yd = (px[:, 1] - CAL_JSON["cy"]) / CAL_JSON["fy"]
+    w = CAL_JSON["w"]
+    r_d = np.hypot(xd, yd)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = np.where(r_d > 1e-12, np.tan(r_d * w) / (2.0 * math.tan(w / 2.0) * r_d),
+                     w / (2.0 * math.tan(w / 2.0)))
+    rays = np.stack([xd * k, yd * k, np.ones_like(xd)], axis=1)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    qw, qv = float(q[0]), np.asarray(q[1:], float)
+    angle = 2.0 * math.atan2(float(np.linalg.norm(qv)), qw)
+    axis = qv / np.linalg.norm(qv) if np.linalg.norm(qv) > 0 else np.array([0.0, 0.0, 1.0])
+    ned_from_body, _ = cv2.Rodrigues(axis * angle)
+    return rays @ (ned_from_body @ BODY_FROM_CAM).T
+
+
 def _march(objects, pos, q, pixels, step_m=0.02, max_m=6.0):
     """Index of the first object along each pixel's ray (-1 ground / none) and its range."""
-    d = CAL.unproject(pixels) @ (quat_to_rot(q) @ R_BODY_CAM).T
+    d = reference_rays_ned(pixels, q)
     n = len(d)
     label = np.full(n, -1)
     t_hit = np.full(n, np.inf)
@@ -114,7 +141,7 @@ def test_objects_appear_where_the_camera_model_projects_them(pos, q, min_cyl):
     rng = np.linalg.norm(pts[on_obj] - pos, axis=1)
     np.testing.assert_allclose(rng, t_want[on_obj], atol=2e-4)
     # only rays that point above the horizon see the sky
-    up = (CAL.unproject(pix) @ (quat_to_rot(q) @ R_BODY_CAM).T)[:, 2] <= 0
+    up = reference_rays_ned(pix, q)[:, 2] <= 0
     assert np.array_equal(which == SKY, up)
 
 
