@@ -632,7 +632,13 @@ class CompanionCore:
         p_map = track.position_map
         h_v = al.height_above_ground_map(p_map, self.tracker.tracked().positions_map)
         if math.isfinite(h_v):
-            self.ekf.update_vision(min(t_usec, max(self._ekf_t, 0)), h_v)
+            # the measurement's noise from the tracker's own covariance of this frame (the
+            # camera centre's vertical variance in the map), not one constant: a frame
+            # tracked on few or poorly spread points weighs less
+            down = al.r_ned_map[2]
+            var_v = float(down @ np.asarray(track.covariance)[:3, :3] @ down)
+            self.ekf.update_vision(min(t_usec, max(self._ekf_t, 0)), h_v,
+                                   std_map=math.sqrt(var_v) if var_v > 0.0 else NAN)
         self.last_h_v = h_v
         st = self.ekf.state()
         if not st.initialised or not (st.scale > 0):

@@ -439,9 +439,16 @@ class ScaleEkf:
         """Pressure height ``h_p = p_z + b`` [m, up] captured at ``time_usec`` (eq. 6)."""
         return self._measure(_PRESSURE, int(time_usec), float(h_p_m))
 
-    def update_vision(self, time_usec: int, h_v_map: float) -> UpdateResult:
-        """VSLAM height ``h_v = p_z lambda`` [map units, up] captured at ``time_usec`` (eq. 5)."""
-        return self._measure(_VISION, int(time_usec), float(h_v_map))
+    def update_vision(self, time_usec: int, h_v_map: float,
+                      std_map: float = math.nan) -> UpdateResult:
+        """VSLAM height ``h_v = p_z lambda`` [map units, up] captured at ``time_usec`` (eq. 5).
+
+        ``std_map``: this measurement's standard deviation [map units], e.g. from the
+        tracker's pose covariance; NaN or not > 0: ``vision_noise_map``.
+        """
+        sd = float(std_map)
+        var = sd * sd if sd > 0.0 and math.isfinite(sd) else math.nan
+        return self._measure(_VISION, int(time_usec), float(h_v_map), var)
 
     def initialise(self, time_usec: int, h_v_map: float, h_p_m: float,
                    h_p_origin_m: float, pressure_std_m: float = math.nan,
@@ -513,7 +520,7 @@ class ScaleEkf:
             return f"refused: older than the history ({newest - t} us before the newest input)"
         return ""
 
-    def _measure(self, kind: int, t: int, z: float) -> UpdateResult:
+    def _measure(self, kind: int, t: int, z: float, var: float = math.nan) -> UpdateResult:
         ci = 0 if kind == _PRESSURE else 3
         why = "refused: not finite" if not math.isfinite(z) else ""
         key = (t, kind, self._seq + 1)
@@ -523,7 +530,7 @@ class ScaleEkf:
             self._counts[ci + 2] += 1
             return UpdateResult(False, math.nan, math.nan, why)
         self._seq += 1
-        return self._insert(_Event(key, kind, t, z))
+        return self._insert(_Event(key, kind, t, z, var))
 
     def _insert(self, ev: _Event) -> UpdateResult:
         """Insert ``ev`` in time order, replay the log from it; return the result of ``ev``."""
@@ -559,7 +566,7 @@ class ScaleEkf:
                 elif kind == _RESET_SCALE:
                     self._apply_reset_scale()
                 else:
-                    r = self._apply_measurement(kind, e.v0)
+                    r = self._apply_measurement(kind, e.v0, e.v1)
                     if r[0] != e.outcome:
                         self._recount(kind, e.outcome, r[0])
                         e.outcome = r[0]
@@ -632,7 +639,8 @@ class ScaleEkf:
                 self._travel += abs(d)
                 self._anchor = m
 
-    def _apply_measurement(self, kind: int, z: float) -> tuple[int, float, float, str]:
+    def _apply_measurement(self, kind: int, z: float,
+                           var: float = math.nan) -> tuple[int, float, float, str]:
         """Scalar EKF update (eq. 5 or 6) with gate; returns (outcome, y, nis, reason).
 
         Vision (eq. 5, linear in this parametrisation): the standard update, gated on
@@ -695,7 +703,7 @@ class ScaleEkf:
         else:
             if not self._sv:
                 return (_REFUSED, nan, nan, "refused: scale not initialised")
-            r = self._rv
+            r = var if var > 0.0 else self._rv                  # NaN > 0 is False
             y = z - m0                                          # eq. 5
             c0, c1, c2, c3 = P00, P01, P02, P03                 # H = [1, 0, 0, 0]
             s = P00 + r
@@ -712,7 +720,7 @@ class ScaleEkf:
         if not nis <= gate:
             run = (self._prun if kind == _PRESSURE else self._vrun) + 1
             if run > self.params.rejects_before_reset:
-                what = self._reinit_from(kind, z)
+                what = self._reinit_from(kind, z, r)
                 return (_REINIT, y, nis, f"re-initialised {what} after {run - 1} rejections")
             if kind == _PRESSURE:
                 self._prun = run
@@ -770,7 +778,7 @@ class ScaleEkf:
         return jump > (self.params.step_scale_error_max * abs(p_now - p_ok)
                        + 3.0 * math.sqrt(self._rp))
 
-    def _reinit_from(self, kind: int, z: float) -> str:
+    def _reinit_from(self, kind: int, z: float, r: float = math.nan) -> str:
         """Re-initialise after a run of rejections; returns what was reset.
 
         Vision: ``m = h_v`` (independent, var R) and ln(lambda) widened to
@@ -793,7 +801,8 @@ class ScaleEkf:
         self._pok = (math.nan, math.nan)  # the innovations after this start afresh
         if kind == _VISION:
             self._m = z
-            self._P = (self._rv, 0.0, 0.0, 0.0, P11, 0.0, P13, max(P22, wide), 0.0, P33)
+            rv = r if r > 0.0 else self._rv  # the measurement's own variance
+            self._P = (rv, 0.0, 0.0, 0.0, P11, 0.0, P13, max(P22, wide), 0.0, P33)
             self._vrun = 0
             self._travel = 0.0
             self._anchor = z

@@ -623,3 +623,58 @@ def test_hover_noise_does_not_drift_the_scale(seed):
     st = ekf.state()
     assert st.scale == pytest.approx(lam, rel=0.015)
     assert st.bias_m == pytest.approx(b, abs=0.05)
+
+
+# -- per-measurement vision noise ------------------------------------------------------------
+
+def test_a_vision_height_with_its_own_std_weighs_by_it():
+    """GIVEN one filter state WHEN the same vision height arrives with a small, no and a
+    large std THEN the correction of the height grows as the std shrinks, and a NaN std is
+    the parameter's vision_noise_map (the same as passing that std)."""
+    flight = make_flight(1.0, 5, duration_s=1.0)
+    out = {}
+    for label, std in (("small", 0.0005), ("none", math.nan), ("param", 0.005),
+                       ("large", 0.05)):
+        ekf = ScaleEkf(matched_params(1.0))
+        fly(ekf, flight, sched=[[] for _ in flight.imu])  # no measurements but the init
+        t = flight.imu[-1][0]
+        s0 = ekf.state()
+        m0 = s0.height_m * s0.scale                        # the predicted h_v [map units]
+        assert ekf.update_vision(t, m0 + 0.01, std_map=std).accepted
+        s1 = ekf.state()
+        out[label] = s1.height_m * s1.scale - m0
+    assert out["small"] > out["none"] > out["large"] > 0.0
+    assert out["none"] == pytest.approx(out["param"], rel=1e-12)
+    assert out["small"] == pytest.approx(0.01, abs=0.002)  # nearly all of the 1 cm step
+
+
+def test_a_delayed_vision_height_keeps_its_std_through_the_replay():
+    """A measurement inserted in the past is re-applied with its own std when later inputs
+    are replayed: the result equals feeding everything in time order."""
+    flight = make_flight(2.0, 7, duration_s=4.0)
+    stds = [0.001 * (1 + (i % 3)) for i in range(len(flight.vision))]
+    in_order = ScaleEkf(matched_params(2.0))
+    late = ScaleEkf(matched_params(2.0))
+    vis = dict(zip((t for t, _ in flight.vision), zip(flight.vision, stds, strict=True),
+                   strict=True))
+    held: list[tuple[int, float, float]] = []
+    for k, (t, a) in enumerate(flight.imu):
+        for ekf in (in_order, late):
+            ekf.predict(t, a)
+            if k == 0:
+                assert ekf.initialise(*flight.init).accepted
+        for tp, hp in flight.pressure:
+            if tp == t:
+                in_order.update_pressure(tp, hp)
+                late.update_pressure(tp, hp)
+        if t in vis:
+            (tv, hv), sd = vis[t]
+            in_order.update_vision(tv, hv, std_map=sd)
+            held.append((tv, hv, sd))
+        if len(held) == 3:  # delivered 3 frames late, newest first
+            for tv, hv, sd in reversed(held):
+                late.update_vision(tv, hv, std_map=sd)
+            held.clear()
+    for tv, hv, sd in reversed(held):
+        late.update_vision(tv, hv, std_map=sd)
+    assert_states_close(in_order.state(), late.state(), rel=1e-7)
