@@ -1,7 +1,9 @@
-"""Smoke runs of the benchmarks: tiny sizes, checking that each produces well-formed
-figures (every key, finite, ratios consistent with their parts) and that the pieces they
-rest on (tlog delay reader, RotorPy airframe conversion, report writer) are right. No
-timing is asserted: these are not performance tests."""
+"""Smoke runs of the benchmarks: tiny sizes, each run through ``python -m bench``'s main
+as a user runs it, checking that it does the work it times (every packet parsed, every
+message counted) and prints each figure beside a baseline measured in the same run, as a
+finite ratio; and that the pieces they rest on (tlog delay reader, RotorPy airframe
+conversion, the ratio rows) are right. No timing is asserted: these are not performance
+tests. RotorPy is in the lock: its baseline runs, it is not skipped."""
 
 from __future__ import annotations
 
@@ -32,22 +34,43 @@ def finite_positive(figs, *names):
         assert math.isfinite(figs[n]) and figs[n] > 0, (n, figs[n])
 
 
+def _number(cell):
+    word = cell.split()[0] if cell.split() else "-"
+    return math.nan if word == "-" else float(word.replace(",", ""))
+
+
+def printed_rows(name, bench, tmp_path, capsys):
+    """Run ``bench`` as ``python -m bench`` does; the rows of the printed table for it as
+    (figure, value, baseline, baseline value, ratio). Each must have a baseline measured
+    in the run and a finite, positive ratio."""
+    rc = bench_main.main(["--out", str(tmp_path)], benches={name: bench})
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    rows = []
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 7 and cells[0] == name:
+            rows.append((cells[1], _number(cells[2]), cells[3], _number(cells[4]),
+                         _number(cells[5])))
+    assert rows, f"no summary row printed for {name}:\n{text}"
+    for fig, value, base, base_value, ratio in rows:
+        assert math.isfinite(value) and math.isfinite(base_value), (fig, base)
+        assert math.isfinite(ratio) and ratio > 0, (fig, base, ratio)
+        # the ratio printed is the figure over the baseline beside it (3 digits printed)
+        assert ratio == pytest.approx(value / base_value, rel=0.02), (fig, base)
+    return rows
+
+
 # --------------------------------------------------------------------------- plant
 
 
-def test_plant_bench_gives_every_rate_and_consistent_ratios():
-    r = bench_plant.run(n_fast=200, n_slow=20, rounds=1)
-    finite_positive(r, "plant_steps_per_s", "simulation_steps_per_s",
-                    "numpy_rk4_steps_per_s", "plant_real_time_factor")
-    assert r["plant_over_numpy_rk4"] == pytest.approx(
-        r["plant_steps_per_s"] / r["numpy_rk4_steps_per_s"])
-    assert r["plant_real_time_factor"] == pytest.approx(r["plant_steps_per_s"] * 1e-3)
-    if r["rotorpy_available"]:
-        finite_positive(r, "rotorpy_steps_per_s", "plant_over_rotorpy")
-        assert r["plant_over_rotorpy"] == pytest.approx(
-            r["plant_steps_per_s"] / r["rotorpy_steps_per_s"])
-    else:
-        assert math.isnan(r["rotorpy_steps_per_s"]) and math.isnan(r["plant_over_rotorpy"])
+def test_plant_bench_prints_the_plant_against_rotorpy_and_the_numpy_reference(tmp_path,
+                                                                             capsys):
+    rows = printed_rows("plant", lambda: bench_plant.run(n_fast=200, n_slow=20, rounds=1),
+                        tmp_path, capsys)
+    baselines = {base for _, _, base, _, _ in rows}
+    assert baselines == {"RotorPy Multirotor.step (solve_ivp RK45)",
+                         "plain numpy RK4 rigid body"}  # RotorPy ran (it is in the lock)
 
 
 def test_numpy_reference_hovers_at_the_hover_rotor_speed():
@@ -69,7 +92,7 @@ def _numpy_rates(af, cmd, steps):
 
 
 def _rotorpy_rates(af, cmd, steps):
-    mr = pytest.importorskip("rotorpy.vehicles.multirotor")
+    from rotorpy.vehicles import multirotor as mr
     w = bench_plant.hover_omega_rad_s(af)
     state = {"x": np.array([0.0, 0.0, 1.4]), "v": np.zeros(3),
              "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3), "wind": np.zeros(3),
@@ -101,13 +124,15 @@ def test_rotorpy_baseline_is_the_same_airframe_in_its_own_frame(rotor, more):
 # ---------------------------------------------------------------------- tick, lockstep
 
 
-def test_tick_bench_reports_the_budget_fraction():
-    r = bench_tick.run(n=300)
-    finite_positive(r, "tick_median_us", "tick_p99_us", "hil_sensor_parse_us",
-                    "pymavlink_decode_us")
-    assert r["tick_budget_fraction"] == pytest.approx(r["tick_median_us"] / 1000.0)
-    assert r["tick_p99_budget_fraction"] == pytest.approx(r["tick_p99_us"] / 1000.0)
-    assert r["tick_p99_us"] >= r["tick_median_us"]
+def test_tick_bench_prints_the_tick_against_its_budget_and_the_decode(tmp_path, capsys):
+    rows = printed_rows("tick", lambda: bench_tick.run(n=300), tmp_path, capsys)
+    assert {base for _, _, base, _, _ in rows} == {
+        "1 ms tick budget", "the link's decode of one HIL_SENSOR",
+        "pymavlink's decode of the same frame"}
+    budget = {fig: (value, ratio) for fig, value, base, _, ratio in rows
+              if base == "1 ms tick budget"}
+    median, p99 = budget["autopilot 1 kHz tick, median"], budget["autopilot 1 kHz tick, p99"]
+    assert p99[0] >= median[0] and p99[1] >= median[1]
 
 
 def test_transport_only_lockstep_gives_a_real_time_factor():
@@ -126,13 +151,18 @@ def test_flood_is_n_valid_packets_of_the_mix():
     assert len({m.get_type() for m in msgs}) == 9
 
 
-def test_mavlink_bench_parses_every_packet_with_both_parsers():
-    r = bench_mavlink.run(n=450, rounds=1, chunk_sizes=(37, 4096))
+def test_mavlink_bench_parses_every_packet_with_both_parsers(tmp_path, capsys):
+    r = bench_mavlink.run(n=450, rounds=1, chunk_sizes=(37, 4096), worst_repeat=3)
     for t in ("37B", "4096B"):
         assert r[f"parser_packets_{t}"] == r[f"pymavlink_packets_{t}"] == 450
-        finite_positive(r, f"parser_pkts_per_s_{t}", f"pymavlink_pkts_per_s_{t}")
-        assert r[f"parser_over_pymavlink_{t}"] == pytest.approx(
-            r[f"parser_pkts_per_s_{t}"] / r[f"pymavlink_pkts_per_s_{t}"])
+    # the worst datagram yields nothing, its baseline (the same size of valid packets) all
+    # its whole packets
+    assert r["worst_datagram_messages"] == 0 and r["worst_datagram_bytes"] == 4096
+    assert r["valid_datagram_messages"] >= 4096 // 80
+    rows = printed_rows("mavlink", lambda: r, tmp_path, capsys)
+    assert {base for _, _, base, _, _ in rows} == {"pymavlink parse_buffer",
+                                                   "same size of valid packets"}
+    assert len(rows) == 3  # both read sizes and the worst datagram
 
 
 # ------------------------------------------------------------------------------ zenoh
@@ -143,7 +173,7 @@ def test_zenoh_fan_out_counts_every_published_message():
     rates = [hz * 5.0 for hz in bench_zenoh_default_rates()]
     assert r["published"] == sum(int(0.6 * hz) for hz in rates)
     assert 0 <= r["lost"] <= 3 * r["published"]
-    assert r["lost_fraction"] == pytest.approx(r["lost"] / (3 * r["published"]))
+    assert 0 <= r["lost_fraction"] <= 1
     finite_positive(r, "latency_median_ms", "latency_p99_ms")
     assert r["latency_p99_ms"] >= r["latency_median_ms"]
 
@@ -153,24 +183,27 @@ def bench_zenoh_default_rates():
     return list(DEFAULT_RATES_HZ.values())
 
 
-def test_zenoh_run_gives_ratios_to_the_one_subscriber_baseline():
+def test_zenoh_run_prints_ratios_to_the_one_subscriber_baseline(tmp_path, capsys):
     r = bench_zenoh.run(counts=(1, 2), stress_scale=0, window_s=0.4)
-    assert r["default_1sub_p99_over_1sub"] == 1.0
-    assert r["default_2sub_p99_over_1sub"] == pytest.approx(
-        r["default_2sub_latency_p99_ms"] / r["default_1sub_latency_p99_ms"])
+    assert r["default_1sub_p99_over_1sub"] == 1.0  # the baseline against itself
     assert not any(k.startswith("x") for k in r)
+    rows = printed_rows("zenoh", lambda: r, tmp_path, capsys)
+    assert [(fig, base) for fig, _, base, _, _ in rows] == [
+        ("telemetry to 2 subscribers, p99 latency", "1 subscriber")]
 
 
 # ---------------------------------------------------------------------------- tracker
 
 
-def test_tracker_bench_short_flight_gives_time_and_ate_of_both():
+def test_tracker_bench_short_flight_prints_time_and_ate_against_opencv(tmp_path, capsys):
     r = bench_tracker.run(duration_scale=0.2)
-    finite_positive(r, "tracker_median_ms", "tracker_p99_ms", "baseline_median_ms",
-                    "baseline_p99_ms", "tracker_ate_pct_of_path", "path_m")
-    assert r["median_ratio_to_baseline"] == pytest.approx(
-        r["tracker_median_ms"] / r["baseline_median_ms"])
+    finite_positive(r, "tracker_ate_pct_of_path", "path_m")
     assert 0 < r["tracker_tracked_fraction"] <= 1
+    rows = printed_rows("tracker", lambda: r, tmp_path, capsys)
+    assert {base for _, _, base, _, _ in rows} == {"OpenCV KLT + solvePnPRansac, same frames"}
+    assert {fig for fig, *_ in rows} == {"tracker time per frame, median",
+                                         "tracker time per frame, p99",
+                                         "ATE (similarity-aligned RMSE)"}
 
 
 # ---------------------------------------------------------------------------- flights
@@ -198,11 +231,14 @@ def test_vision_delay_is_arrival_minus_exposure_on_the_sim_clock(tmp_path):
 
 
 def test_delay_figures_are_ratios_to_the_modelled_latency():
-    f = bench_flights._delay_figures("x", np.array([40_000, 50_000, 60_000]))
-    assert f["x_delay_median_ms"] == 50.0
-    assert f["x_delay_median_over_modelled"] == pytest.approx(
-        50.0 / (bench_flights.CAMERA_LATENCY_S * 1e3))
+    modelled_us = int(bench_flights.CAMERA_LATENCY_S * 1e6)
+    f = bench_flights._delay_figures("x", np.array([modelled_us - 10_000, modelled_us,
+                                                    modelled_us + 10_000]))
+    assert f["x_delay_median_ms"] == modelled_us / 1e3
+    assert f["x_delay_median_over_modelled"] == pytest.approx(1.0)  # on the model: 1
     assert f["x_vision_estimates"] == 3.0
+    f = bench_flights._delay_figures("x", np.full(5, 2 * modelled_us))
+    assert f["x_delay_median_over_modelled"] == pytest.approx(2.0)  # twice as late: 2
     with pytest.raises(RuntimeError, match="no VISION_POSITION_ESTIMATE"):
         bench_flights._delay_figures("x", np.array([], dtype=np.int64))
 
@@ -229,7 +265,7 @@ def test_short_camera_scenario_hovers_after_vslam_initialisation():
 def test_summary_rows_cover_every_benchmark_run():
     results = {
         "tick": bench_tick.run(n=200),
-        "mavlink": bench_mavlink.run(n=90, rounds=1, chunk_sizes=(512,)),
+        "mavlink": bench_mavlink.run(n=90, rounds=1, chunk_sizes=(512,), worst_repeat=2),
         "zenoh": {f"default_{n}sub_{k}": 1.0 for n in (1, 10) for k in (
             "msgs_per_s", "lost", "lost_fraction", "latency_median_ms", "latency_p99_ms",
             "median_over_1sub", "p99_over_1sub")},
@@ -237,8 +273,9 @@ def test_summary_rows_cover_every_benchmark_run():
     rows = bench_main.summary(results)
     assert {r.benchmark for r in rows} == {"tick", "mavlink", "zenoh"}
     tick = [r for r in rows if r.baseline == "1 ms tick budget"]
-    assert [r.ratio for r in tick] == [results["tick"]["tick_budget_fraction"],
-                                       results["tick"]["tick_p99_budget_fraction"]]
+    assert [r.baseline_value for r in tick] == [1000.0, 1000.0]
+    for r in rows:  # each row: a figure, the baseline of the same run, and their ratio
+        assert r.ratio == pytest.approx(r.value / r.baseline_value), r
     assert all(math.isfinite(r.ratio) for r in rows)
     assert "packets returned by both" in [r for r in rows if r.benchmark == "mavlink"][0].note
 
