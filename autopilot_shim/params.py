@@ -10,7 +10,6 @@ dataclasses.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,10 +17,12 @@ from typing import Any
 
 import jsonschema
 
+from wire.config import ConfigError, read_json
+
 MAX_ROTORS = 8
 
 
-class ParamError(ValueError):
+class ParamError(ConfigError):
     """An invalid parameter file or value; the message names the parameter and rule."""
 
 
@@ -216,22 +217,12 @@ class ParamStore:
 
 
 def read_param_file(path: str | Path) -> dict[str, Any]:
-    """Read a parameter file's raw JSON object (not yet validated)."""
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ParamError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ParamError(f"{p}: not UTF-8 text (a JSON file is expected)") from None
-    except json.JSONDecodeError as exc:
-        raise ParamError(f"{p}: line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    """Read a parameter file's raw JSON object (not yet validated; NaN and infinities,
+    which pass any minimum and maximum, are refused here)."""
+    data = read_json(path, ParamError)
     if not isinstance(data, dict):
-        raise ParamError(f"{p}: <root>: a parameter file is a JSON object of NAME: value")
-    for name, v in data.items():
-        # json reads NaN, Infinity and 1e400 (inf); NaN passes any minimum and maximum
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ParamError(f"{p}: {name}: {v} is not a finite number")
+        raise ParamError(f"{Path(path)}: <root>: a parameter file is a JSON object of "
+                         f"NAME: value")
     return data
 
 

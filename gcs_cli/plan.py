@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from sim.config import non_finite_path
+from wire.config import non_finite_path
 
 EARTH_RADIUS_M = 6_371_000.0  # the autopilot's local-tangent-plane projection radius
 NAN = math.nan

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sim.config import load_validated, validate
+from wire.config import load_validated, validate
 
 Vec3 = tuple[float, float, float]
 

@@ -50,10 +50,10 @@ from typing import Any
 import numpy as np
 
 from sim.airframe import load_airframe
-from sim.config import ConfigError
 from sim.plant import Truth
 from sim.scenario import Scenario, load_scenario
 from sim.simulation import Simulation
+from wire.config import ConfigError
 from wire.mav import Encoder, FastCodec, Parser, mavlink
 
 log = logging.getLogger("sim")

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from sim.config import ConfigError, load_validated
 from sim.plant import GeoOrigin, WindConfig
+from wire.config import ConfigError, load_validated
 
 if TYPE_CHECKING:
     from sim.world import PoorRegion

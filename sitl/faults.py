@@ -49,7 +49,6 @@ from typing import Any
 import numpy as np
 
 from sim.airframe import autopilot_params, load_airframe
-from sim.config import ConfigError
 from sim.scenario import Scenario, load_scenario
 from sitl.launcher import (
     CAMERA_INIT_S,
@@ -65,6 +64,7 @@ from sitl.launcher import (
     start_stack,
 )
 from sitl.report import build_report
+from wire.config import ConfigError
 from wire.mav import mavlink
 from wire.px4_modes import AutoSubMode, MainMode, mode_name
 from wire.vio import MAV_CMD_VSLAM_INIT, MAV_CMD_VSLAM_RESET, MAV_COMP_ID_VIO

@@ -25,11 +25,11 @@ from pathlib import Path
 from typing import IO, Any
 
 from sim.airframe import autopilot_params, load_airframe
-from sim.config import ConfigError, read_json
 from sim.scenario import Scenario, load_scenario
 from sitl.experiments import add_experiments_parser, run_experiments
 from sitl.report import build_report
 from vision.camera import default_calibration_path
+from wire.config import ConfigError, read_json
 from wire.mav import Encoder, Parser, mavlink
 from wire.px4_modes import MainMode
 from wire.vio import MAV_CMD_VSLAM_INIT, MAV_CMD_VSLAM_RESET, MAV_COMP_ID_VIO

@@ -24,15 +24,17 @@ normalised undistorted point ``(X/Z, Y/Z)`` to the distorted radius
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import jsonschema
 import numpy as np
+
+from wire.config import ConfigError, field_path, read_json, schema_errors
 
 # Rotation from camera frame to body FRD frame (columns: camera x, y, z axes in body).
 R_BODY_CAM: np.ndarray = np.array(
@@ -86,20 +88,13 @@ CALIBRATION_SCHEMA: dict[str, Any] = {
 }
 
 
-class CalibrationError(ValueError):
+class CalibrationError(ConfigError):
     """An invalid calibration file; the message names the file and the field."""
-
-
-def _field_path(error: jsonschema.ValidationError) -> str:
-    parts: list[str] = []
-    for p in error.absolute_path:
-        parts.append(f"[{p}]" if isinstance(p, int) else ("." if parts else "") + str(p))
-    return "".join(parts) or "<root>"
 
 
 def _schema_message(error: jsonschema.ValidationError) -> str:
     """``field: rule`` for a schema error; a missing field is named as the field."""
-    base = _field_path(error)
+    base = field_path(error)
     prefix = "" if base == "<root>" else base + "."
     if error.validator == "required":
         missing = re.match(r"'([^']+)'", error.message)
@@ -142,10 +137,7 @@ class CameraModel:
     @staticmethod
     def from_dict(data: Any, source: str = "<calibration>") -> CameraModel:
         """Validate ``data`` against :data:`CALIBRATION_SCHEMA` and build the model."""
-        validator = jsonschema.Draft202012Validator(CALIBRATION_SCHEMA)
-        errors = sorted(
-            validator.iter_errors(data), key=lambda e: (list(e.absolute_path), e.message)
-        )
+        errors = schema_errors(data, CALIBRATION_SCHEMA)
         if errors:
             more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
             raise CalibrationError(f"{source}: {_schema_message(errors[0])}{more}")
@@ -168,20 +160,7 @@ class CameraModel:
     @staticmethod
     def load(path: str | Path) -> CameraModel:
         """Read and validate a calibration JSON file (raises :class:`CalibrationError`)."""
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise CalibrationError(f"{p}: cannot read: {exc.strerror or exc}") from None
-        except UnicodeDecodeError:
-            raise CalibrationError(f"{p}: not UTF-8 text (a JSON file is expected)") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise CalibrationError(
-                f"{p}: line {exc.lineno} column {exc.colno}: {exc.msg}"
-            ) from None
-        return CameraModel.from_dict(data, str(p))
+        return CameraModel.from_dict(read_json(path, CalibrationError), str(Path(path)))
 
     # ---------------------------------------------------------------- radial maps
     def _distort_radius(self, r_u: np.ndarray) -> np.ndarray:
@@ -277,5 +256,7 @@ class CameraModel:
 
 
 def default_calibration_path() -> Path:
-    """Path of the project's default downward camera (``cameras/downward_fov150.json``)."""
-    return Path(__file__).resolve().parent.parent / "cameras" / "downward_fov150.json"
+    """Path of the project's default downward camera, package data of :mod:`vision`
+    (``vision/data/downward_fov150.json``; ``cameras/downward_fov150.json`` in the
+    repository links to it), so an installed wheel finds it from any directory."""
+    return Path(str(resources.files("vision").joinpath("data", "downward_fov150.json")))

@@ -67,7 +67,7 @@ def parse_key(text: str, source: str) -> bytes:
     message starts with ``source`` and says what is wrong: empty, the wrong number of hex
     digits, base64 of the wrong number of bytes, or neither hex nor base64."""
     s = "".join(text.split())
-    expected = f"expected {KEY_LEN} bytes as {2 * KEY_LEN} hex digits or base64"
+    expected = f"expected a {KEY_LEN}-byte key: {2 * KEY_LEN} hex digits or base64"
     if not s:
         raise SigningKeyError(f"{source}: empty ({expected})")
     if all(c in _HEX_DIGITS for c in s):

@@ -181,7 +181,7 @@ def test_a_bad_key_is_refused_saying_what_is_wrong(text, what):
         parse_key(text, "mykey.txt")
     msg = str(err.value)
     assert msg.startswith("mykey.txt: ") and what in msg
-    assert "expected 32 bytes as 64 hex digits or base64" in msg
+    assert "expected a 32-byte key: 64 hex digits or base64" in msg
 
 
 def test_the_ground_station_reads_keys_with_the_same_parser(tmp_path, monkeypatch):

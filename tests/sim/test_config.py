@@ -6,8 +6,8 @@ import re
 import pytest
 
 from sim.airframe import load_airframe
-from sim.config import ConfigError
 from sim.scenario import load_scenario
+from wire.config import ConfigError
 
 GOOD_AIRFRAME = json.load(open("airframes/pelican.json"))
 GOOD_SCENARIO = json.load(open("scenarios/hover_indoor.json"))

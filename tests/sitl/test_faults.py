@@ -27,7 +27,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.config import ConfigError, validate
 from sim.environment import DisturbanceSchedule
 from sim.scenario import load_scenario, scenario_from_dict
 from sim.sensors import Barometer, isa_pressure_pa, pressure_altitude_m
@@ -42,6 +41,7 @@ from sitl.faults import (
     write_table,
 )
 from sitl.link_proxy import LinkImpairment
+from wire.config import ConfigError, validate
 
 BASE = {"name": "t", "takeoff_alt_m": 1.4, "hover_s": 10.0}
 
