@@ -22,7 +22,13 @@ import pytest
 from sitl import experiments as ex
 from sitl.launcher import build_parser
 
-PAPER_XY_INDOOR = ex.PAPER_TABLE1["indoor"]["xy"]
+# The paper's Table I (RMS of the hover, Achtelik et al. 2011), the smoke flights' bounds
+PAPER_XY_INDOOR, PAPER_Z_INDOOR = 0.069, 0.009
+PAPER_XY_OUTDOOR, PAPER_Z_OUTDOOR = 0.44, 0.11
+#: Flights of the smoke run allowed not to count, each with why and its own bound: none.
+#: (An entry is {"table1-outdoor-s1": ("reason the failure is expected", check)}, where
+#: check(run) -> bool bounds what the failed flight still did.)
+EXPECTED_FAILURES: dict[str, tuple[str, object]] = {}
 
 
 def test_fig6_step_uses_the_limit_and_arrives_without_overshoot():
@@ -234,18 +240,67 @@ def test_quick_flights_fill_table1(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
     md = (tmp_path / "results.md").read_text()
+    assert {r_["id"] for r_ in res["runs"]} == {"table1-indoor-s1", "table1-outdoor-s1"}
+    # every flight counts: a failed one fails this test unless it is an expected failure
+    # stated above with its own bound
+    for run in res["runs"]:
+        if run["id"] in EXPECTED_FAILURES and run["status"] != "ok":
+            why, check = EXPECTED_FAILURES[run["id"]]
+            assert callable(check) and check(run), (run["id"], why, run["reason"])
+        else:
+            assert run["status"] == "ok", f"{run['id']}: {run['status']}: {run['reason']}"
     indoor = res["table1"]["indoor"]
     assert indoor["ok"] == 1, indoor["not_counted"]
     assert 0.0 < indoor["xy"]["mean"] < PAPER_XY_INDOOR and 0.0 < indoor["z"]["mean"] < 0.02
     out = res["table1"]["outdoor"]
-    # counted, or listed with its reason: never dropped
-    assert out["ok"] == 1 or (out["not_counted"] and out["not_counted"][0]["reason"])
-    assert {r_["id"] for r_ in res["runs"]} == {"table1-indoor-s1", "table1-outdoor-s1"}
+    if "table1-outdoor-s1" not in EXPECTED_FAILURES:
+        assert out["ok"] == 1, out["not_counted"]
+        assert 0.0 < out["xy"]["mean"] < PAPER_XY_OUTDOOR
+        assert 0.0 < out["z"]["mean"] < PAPER_Z_OUTDOOR
     for run in res["runs"]:
         assert (tmp_path / "runs" / run["id"] / "report.json").exists()
         assert run["command"] in md
     assert res["meta"]["quick"] and res["meta"]["wall_s"] > 0  # (timing: in results.md)
     assert (tmp_path / "fig6_reference_model.png").exists()
+
+
+def test_the_papers_table_is_what_the_experiments_compare_with():
+    assert ex.PAPER_TABLE1["indoor"]["xy"] == PAPER_XY_INDOOR
+    assert ex.PAPER_TABLE1["outdoor"]["xy"] == PAPER_XY_OUTDOOR
+    assert ex.PAPER_TABLE1["outdoor"]["z"] == PAPER_Z_OUTDOOR
+
+
+def test_flights_in_parallel_never_get_the_same_port(tmp_path, monkeypatch):
+    """GIVEN a kernel that hands the same free port to two probes in a row (as it may to
+    two flights started side by side, each probing before its children bind) WHEN two
+    flights take their ports THEN the second gets another one: free_port claims what it
+    hands out, machine-wide (a file per port), until the child has bound it."""
+    import tempfile
+
+    from sitl import launcher
+
+    monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))
+    given = iter([45001, 45001, 45001, 45002, 45001, 45003])
+
+    class FakeSocket:
+        def __init__(self, *a):
+            self.port = next(given)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            return False
+
+        def bind(self, addr):
+            assert addr == ("127.0.0.1", 0)
+
+        def getsockname(self):
+            return ("127.0.0.1", self.port)
+
+    monkeypatch.setattr(launcher.socket, "socket", FakeSocket)
+    assert [launcher.free_port(), launcher.free_port(), launcher.free_port()] == [
+        45001, 45002, 45003]
 
 
 def test_a_failed_vslam_init_says_what_the_companion_said(tmp_path):
