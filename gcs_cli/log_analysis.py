@@ -15,12 +15,29 @@ first sample). A latitude step of 1e-7 deg is 11 mm; to recover millimetres the
 quantised horizontal position is fused with the integrated velocity (complementary
 filter, :data:`TRUTH_FUSION_WINDOW_S`).
 
-Hover phases use the definition of ``sitl/report.py``: the hover window of a
-constant-setpoint segment starts ``settle_s`` after the take-off (or the setpoint step)
-that began it and ends at the landing command (or the next setpoint step). Disturbances
-are found in the error signal (the log does not say when the vehicle was pushed); peak,
-settling time and overshoot follow ``sitl/report.py``'s definitions from the detected
-onset, and the response windows are left out of the hover RMS as report.py does.
+Every figure is computed by :mod:`gcs_cli.metrics`, as ``sitl/report.py`` computes
+``report.json``'s; what the log cannot say is found in it:
+
+- Hover phases: the log does not know the scenario. The hover window of a
+  constant-setpoint segment starts ``settle_s`` after the take-off (or the setpoint step)
+  that began it and ends at the landing command (or the next setpoint step). On a camera
+  flight the segment begins at the companion's hold after the VSLAM init, so the window
+  starts a little later than the report's (scenario) window; both end at the landing.
+- Disturbances are found in the error signal (the log does not say when the vehicle was
+  pushed); the response (:func:`gcs_cli.metrics.disturbance_response`) is measured from
+  the detected onset, and the response spans are left out of the hover RMS.
+- Frame registration: when the position is the truth and the vision positions come from
+  a VSLAM (the companion's VS_STATE or EKF_SCALE are logged), the flight flew in the
+  VSLAM's frame: the truth is expressed in it (minus
+  :func:`gcs_cli.metrics.frame_registration_m` over the VISION_POSITION_ESTIMATEs of the
+  hover windows, each against the truth at or after its exposure stamp) before it is
+  compared with the setpoints. A motion-capture flight's vision is in the truth's frame.
+- Scale: the true scale is the median over the hover windows of the map height over the
+  true height (:func:`gcs_cli.metrics.true_scale`); the tlog has no tracker height
+  ``h_v``, so the map height is the EKF's ``EKF_SCALE x EKF_HGT`` (its ``lambda p_z``,
+  the filtered ``h_v``; see :mod:`gcs_cli.metrics`). The estimate is the last EKF_SCALE in
+  the hover windows, the error ``100 |estimate / true - 1|``, all at the status samples
+  (each against the truth at or after its time).
 """
 
 from __future__ import annotations
@@ -32,18 +49,26 @@ from typing import Any
 
 import numpy as np
 
+from gcs_cli.metrics import (
+    AXES,
+    RECOVERY_S,
+    SETTLE_BAND_M,
+    at_or_after,
+    disturbance_response,
+    frame_registration_m,
+    hover_rms_m,
+    last_in,
+    scale_error_pct,
+    true_scale,
+    window_mask,
+)
 from wire.tlog import TlogRecord, mavlink
 
 __all__ = [
     "WANTED_TYPES", "Series", "Event", "Vision", "FlightLog", "HoverPhase", "Disturbance",
-    "Analysis", "extract", "analyze", "geodetic_to_ned", "umeyama_scale",
+    "Analysis", "extract", "analyze", "geodetic_to_ned", "AXES", "SETTLE_BAND_M",
 ]
 
-AXES = ("x", "y", "z")
-# The definitions shared with sitl/report.py.
-RECOVERY_S = 6.0
-SETTLE_BAND_M = 0.05
-OVERSHOOT_WINDOW_S = 1.5
 DEFAULT_SETTLE_S = 8.0  # the scenarios' settle_s (sim/scenario.py)
 MIN_HOVER_S = 2.0
 SETPOINT_TOL_M = 1e-3  # a setpoint change smaller than this is no step
@@ -203,6 +228,8 @@ class Analysis:
     vision: dict[str, Any] = field(default_factory=dict)
     ekf: dict[str, Any] = field(default_factory=dict)
     notes: tuple[str, ...] = ()
+    # the VSLAM frame's registration, truth minus vision [m, NED]; None: not registered
+    frame_offset_m: tuple[float, float, float] | None = None
 
     @property
     def disturbances(self) -> list[Disturbance]:
@@ -239,6 +266,8 @@ class Analysis:
                 "window_s": list(d.window_s), "excluded_s": list(d.excluded_s),
             } for d in self.disturbances],
             "setpoint_steps_s": list(self.steps_s),
+            "frame_offset_m": (list(self.frame_offset_m) if self.frame_offset_m is not None
+                               else None),
             "vision": self.vision,
             "ekf": self.ekf,
             "notes": list(self.notes),
@@ -278,24 +307,6 @@ def geodetic_to_ned(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
          * math.cos(math.radians(lat0_deg)))
     d = -(np.asarray(alt_m, float) - alt0_m)
     return np.stack([n, e, d], axis=1)
-
-
-def umeyama_scale(src: np.ndarray, dst: np.ndarray) -> float:
-    """Scale ``s`` of the similarity ``dst ~ s R src + t`` (least squares, Umeyama 1991).
-
-    ``src``, ``dst``: (N, 3) matched points. NaN if ``src`` has no spread.
-    """
-    ms, md = src.mean(axis=0), dst.mean(axis=0)
-    a, b = src - ms, dst - md
-    var_s = float(np.mean(np.sum(a * a, axis=1)))
-    if var_s <= 0.0:
-        return float("nan")
-    cov = b.T @ a / len(src)
-    u, d, vt = np.linalg.svd(cov)
-    sgn = np.ones(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        sgn[-1] = -1.0
-    return float(np.sum(d * sgn) / var_s)
 
 
 def _fuse_position(t_s: np.ndarray, pos_m: np.ndarray, vel_mps: np.ndarray,
@@ -640,11 +651,6 @@ def _segments(log: FlightLog, air: list[tuple[float, float]], takeoffs: list[flo
     return out, sorted(set(steps))
 
 
-def _rms(a: np.ndarray) -> float:
-    a = a[np.isfinite(a)]
-    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
-
-
 def _disturbances(t: np.ndarray, err: np.ndarray, a_s: float, b_s: float
                   ) -> list[tuple[float, float, int]]:
     """Onset, force end estimate and axis of each excursion inside [a_s, b_s)."""
@@ -707,35 +713,6 @@ def _disturbances(t: np.ndarray, err: np.ndarray, a_s: float, b_s: float
         force_end = max(onset, float(tt[onset_before(g[-1][0])])) if len(g) > 1 else onset
         out.append((onset, force_end, axis))
     return out
-
-
-def _response(t: np.ndarray, err: np.ndarray, t0: float, t_end: float, axis: int
-              ) -> tuple[float, float, float, dict[str, float], int] | None:
-    """Peak, settle time, overshoot (sitl/report.py's definitions) from ``t0``."""
-    pre = (t >= t0 - 1.0) & (t < t0)
-    win = (t >= t0) & (t < t_end)
-    e = err[:, axis]
-    base = float(np.nanmean(e[pre])) if pre.any() else 0.0
-    tw, ew = t[win], e[win] - base
-    if ew.size == 0:
-        return None
-    k = int(np.nanargmax(np.abs(ew)))
-    peak = float(ew[k])
-    sign = 1.0 if peak >= 0 else -1.0
-    band = max(SETTLE_BAND_M, 0.1 * abs(peak))
-    outside = np.nonzero(np.abs(ew) > band)[0]
-    settle = float(tw[outside[-1]] - t0) if outside.size else 0.0
-    if outside.size and outside[-1] == ew.size - 1:
-        settle = float("nan")
-    crossed = np.nonzero(sign * ew[k:] <= 0.0)[0]
-    overshoot = 0.0
-    if crossed.size:
-        j = k + int(crossed[0])
-        after = (tw >= tw[j]) & (tw < tw[j] + OVERSHOOT_WINDOW_S)
-        overshoot = max(0.0, float(np.nanmax(-sign * ew[after])))
-    dev = {a: float(np.nanmax(np.abs(err[win, i] - np.nanmean(err[pre, i]))))
-           if pre.any() else float("nan") for i, a in enumerate(AXES)}
-    return abs(peak), settle, overshoot, dev, int(sign)
 
 
 # -- vision and EKF -----------------------------------------------------------------------
@@ -804,7 +781,9 @@ def _vision(log: FlightLog) -> dict[str, Any]:
     return out
 
 
-def _ekf(log: FlightLog) -> dict[str, Any]:
+def _ekf(log: FlightLog, windows: list[tuple[float, float, str]]) -> dict[str, Any]:
+    """The scale EKF's NAMED_VALUE_FLOATs: final values, convergence and the scale error
+    over the hover ``windows`` (start [s], end [s], began_by) (see the module docstring)."""
     names = {"EKF_SCALE": "scale", "EKF_SVAR": "scale_var", "EKF_BIAS": "bias_m",
              "EKF_BVAR": "bias_var_m2", "EKF_HGT": "height_m", "EKF_CONV": "converged"}
     have = {k: log.named[k] for k in names if k in log.named}
@@ -833,33 +812,43 @@ def _ekf(log: FlightLog) -> dict[str, Any]:
         out["convergence"] = runs
         first = next((r for r in runs if math.isfinite(r["time_to_converge_s"])), None)
         out["time_to_converge_s"] = first["time_to_converge_s"] if first else float("nan")
-    sc = have.get("EKF_SCALE")
-    if sc is not None and log.vision is not None and log.truth is not None:
-        v = log.vision
-        lam = sc.at(v.stamp_s)[:, 0]
-        ok = np.isfinite(lam)
-        if conv is not None:
-            ok &= conv.at(v.stamp_s)[:, 0] >= 0.5
-        tt = log.truth.t_s
-        inside = (v.stamp_s >= tt[0]) & (v.stamp_s <= tt[-1])
-        ok &= inside
-        if ok.sum() >= 20:
-            truth = np.stack([np.interp(v.stamp_s[ok], tt, log.truth.v[:, i])
-                              for i in range(3)], axis=1)
-            spread = float(np.sqrt(np.mean(np.sum((truth - truth.mean(0)) ** 2, axis=1))))
-            if spread >= 0.2:
-                map_units = v.pos_m[ok] * lam[ok, None]
-                true_scale = umeyama_scale(truth, map_units)
-                out["true_scale"] = true_scale
-                out["true_scale_method"] = ("similarity fit of the vision positions in map "
-                                            "units (position x EKF_SCALE) to the truth")
-                out["scale_error_pct"] = 100.0 * (float(sc.v[-1, 0]) / true_scale - 1.0)
-            else:
-                out["true_scale_note"] = (f"truth spread {spread:.2f} m after convergence: "
-                                          "too little motion to fit a scale")
-    if "true_scale" not in out and sc is not None:
-        out.setdefault("true_scale_note", "no ground truth and vision to derive it from")
+    sc, hg = have.get("EKF_SCALE"), have.get("EKF_HGT")
+    if sc is None or hg is None or log.truth is None:
+        out["true_scale_note"] = "no ground truth, EKF_SCALE and EKF_HGT to derive it from"
+        return out
+    t = sc.t_s
+    in_hover = np.zeros(len(t), bool)
+    for a, b, _ in windows:
+        in_hover |= window_mask(t, a, b)
+    if not in_hover.any():
+        out["true_scale_note"] = "no scale sample in a hover phase"
+        return out
+    lam = sc.v[:, 0]
+    h_true = -at_or_after(log.truth.t_s, log.truth.v[:, 2], t)
+    map_height = lam * hg.at(t)[:, 0]
+    lam_true = true_scale(map_height, h_true, in_hover)
+    est = last_in(lam, np.isfinite(lam) & in_hover)
+    out["true_scale"] = lam_true
+    out["true_scale_method"] = ("median over the hover of the EKF's map height "
+                                "(EKF_SCALE x EKF_HGT) over the true height")
+    out["scale_estimate"] = est
+    out["scale_error_pct"] = scale_error_pct(est, lam_true)
     return out
+
+
+def _registration(log: FlightLog, windows: list[tuple[float, float, str]]) -> np.ndarray | None:
+    """The VSLAM frame's registration (truth minus vision [m, NED], (3,)) over the vision
+    positions of the hover windows; None when there is no truth, no VSLAM or no vision
+    position in a hover window."""
+    v, truth = log.vision, log.truth
+    if v is None or truth is None or not ("VS_STATE" in log.named or "EKF_SCALE" in log.named):
+        return None
+    m = np.zeros(len(v.stamp_s), bool)
+    for a, b, _ in windows:
+        m |= window_mask(v.stamp_s, a, b)
+    if not m.any():
+        return None
+    return frame_registration_m(at_or_after(truth.t_s, truth.v, v.stamp_s), v.pos_m, m)
 
 
 # -- the analysis -------------------------------------------------------------------------
@@ -869,6 +858,8 @@ def analyze(log: FlightLog, settle_s: float = DEFAULT_SETTLE_S, reference: str =
 
     ``reference``: "auto" (setpoint if logged, else hover mean), "setpoint" or "mean".
     ``position``: "auto" (truth if logged, else LOCAL_POSITION_NED), "truth", "estimate".
+    The truth of a VSLAM flight is expressed in the VSLAM's frame (see the module
+    docstring); ``Analysis.frame_offset_m`` is the registration taken out.
     """
     notes: list[str] = []
     if position == "truth" and log.truth is None:
@@ -894,7 +885,10 @@ def analyze(log: FlightLog, settle_s: float = DEFAULT_SETTLE_S, reference: str =
         return Analysis(pos_src, "none", settle_s, src, tuple(tk), tuple(ld), tuple(touch),
                         (), dict.fromkeys((*AXES, "xy"), float("nan")), 0, float("nan"),
                         empty, np.zeros((0, 3)), empty.astype(bool), tuple(steps),
-                        _vision(log), _ekf(log), tuple(notes))
+                        _vision(log), _ekf(log, windows), tuple(notes))
+    offset = _registration(log, windows) if pos_src == "truth" else None
+    if offset is not None:
+        pos = Series(pos.t_s, pos.v - offset)
     t = pos.t_s
     if ref == "setpoint":
         assert log.setpoint is not None
@@ -915,27 +909,26 @@ def analyze(log: FlightLog, settle_s: float = DEFAULT_SETTLE_S, reference: str =
     phases: list[HoverPhase] = []
     mask_all = np.zeros(len(t), bool)
     for a, b, why in windows:
-        m = (t >= a) & (t < b)
         dists: list[Disturbance] = []
+        excluded: list[tuple[float, float]] = []
         found = _disturbances(t, err, a, b)
         for i, (onset, fend, axis) in enumerate(found):
             t_end = min(fend + RECOVERY_S + 2.0, b)
             if i + 1 < len(found):
                 t_end = min(t_end, found[i + 1][0])
-            resp = _response(t, err, onset, t_end, axis)
+            r = disturbance_response(t, err, onset, t_end, axis)
             excl = (onset, fend + RECOVERY_S)
-            m &= ~((t >= excl[0]) & (t < excl[1]))
-            if resp is None:
+            excluded.append(excl)
+            if r is None:
                 continue
-            peak, settle, over, dev, sign = resp
             dists.append(Disturbance(
-                t_s=onset, t_from_hover_start_s=onset - a, axis=AXES[axis], sign=sign,
-                peak_deviation_m=peak, max_deviation_m=dev, settle_time_s=settle,
-                overshoot_m=over, overshoot_ratio=over / peak if peak else 0.0,
-                window_s=(onset, t_end), excluded_s=excl))
-        e = err[m]
-        rms = {ax: _rms(e[:, i]) for i, ax in enumerate(AXES)}
-        rms["xy"] = _rms(np.concatenate([e[:, 0], e[:, 1]]))
+                t_s=onset, t_from_hover_start_s=onset - a, axis=AXES[axis], sign=r.sign,
+                peak_deviation_m=r.peak_deviation_m, max_deviation_m=r.max_deviation_m,
+                settle_time_s=r.settle_time_s, overshoot_m=r.overshoot_m,
+                overshoot_ratio=r.overshoot_ratio, window_s=(onset, t_end),
+                excluded_s=excl))
+        m = window_mask(t, a, b, excluded)
+        rms = hover_rms_m(err, m)
         mean = pos.v[m].mean(axis=0) if m.any() else np.full(3, np.nan)
         phases.append(HoverPhase(
             start_s=a, end_s=b, began_by=why, samples=int(m.sum()), rms_m=rms,
@@ -943,9 +936,7 @@ def analyze(log: FlightLog, settle_s: float = DEFAULT_SETTLE_S, reference: str =
             mean_pos_m=(float(mean[0]), float(mean[1]), float(mean[2])),
             disturbances=tuple(dists)))
         mask_all |= m
-    e = err[mask_all]
-    hover = {ax: _rms(e[:, i]) for i, ax in enumerate(AXES)}
-    hover["xy"] = _rms(np.concatenate([e[:, 0], e[:, 1]]))
+    hover = hover_rms_m(err, mask_all)
     height = float(ground_z - np.mean(pos.v[mask_all, 2])) if mask_all.any() else float("nan")
     if not windows and air:
         notes.append("no hover phase found (constant setpoint for settle_s + "
@@ -959,4 +950,6 @@ def analyze(log: FlightLog, settle_s: float = DEFAULT_SETTLE_S, reference: str =
         takeoffs_s=tuple(tk), landings_s=tuple(ld), touchdowns_s=tuple(touch),
         phases=tuple(phases), hover_rms_m=hover, hover_samples=int(mask_all.sum()),
         height_m=height, err_t_s=t, err_m=err, hover_mask=mask_all, steps_s=tuple(steps),
-        vision=_vision(log), ekf=_ekf(log), notes=tuple(notes))
+        vision=_vision(log), ekf=_ekf(log, windows), notes=tuple(notes),
+        frame_offset_m=(None if offset is None
+                        else (float(offset[0]), float(offset[1]), float(offset[2]))))

@@ -191,6 +191,10 @@ def print_human(doc: dict[str, Any]) -> None:
            "estimate": f"estimate ({names['estimate']})"}.get(doc["position_source"], "none")
     con.print(f"position: {pos}; reference: {ref}; phases from {doc['phase_source']}, "
               f"settle {doc['settle_s']:g} s")
+    off = doc.get("frame_offset_m")
+    if off is not None:
+        con.print("truth taken into the VSLAM frame: registration (truth - vision) "
+                  + ", ".join(f"{_m(c)}" for c in off) + " m NED")
     ti = doc["table_i"]
     t = Table(title="Table I: RMS error while hovering")
     for c in ("type", "RMS error [m]", "height [m]", "samples"):

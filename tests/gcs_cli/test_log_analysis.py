@@ -4,8 +4,10 @@ vision, scale EKF), the figures and the command line.
 GIVEN tlogs written here with pymavlink (known errors, cut off, corrupted), and a real
 hover_indoor SITL run
 WHEN they are read and analysed
-THEN the hover RMS is the known one (and report.json's to 1 mm on the SITL run), every
-     skipped packet is counted with its reason, and the figures draw the expected series.
+THEN the hover RMS is the known one (on the SITL run: the one recomputed here from the
+     sim's truth record, to 1 mm, as report.json's is), a VSLAM flight's truth is taken
+     into the vision frame and its scale error is the known one, every skipped packet is
+     counted with its reason, and the figures draw the expected series.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 import pytest
 
 from gcs_cli.cli import main
-from gcs_cli.log_analysis import WANTED_TYPES, analyze, extract, umeyama_scale
+from gcs_cli.log_analysis import WANTED_TYPES, analyze, extract
 from gcs_cli.log_cli import analyze_file
 from gcs_cli.plots import (
     DPI,
@@ -33,6 +35,7 @@ from gcs_cli.plots import (
     write_plots,
 )
 from tests.gcs_cli import tlog_fixtures as fx
+from tests.gcs_cli.truth_check import expected_hover_rms_m
 from wire.tlog import parse_tlog, read_tlog
 
 REPO = Path(__file__).resolve().parents[2]
@@ -371,7 +374,7 @@ def test_vision_rate_gaps_delay_resets_and_tracking_losses():
     assert v["tracking"]["lost_time_s"] == pytest.approx(1.0)
 
 
-def test_scale_ekf_convergence_final_values_and_true_scale():
+def test_scale_ekf_convergence_and_final_values():
     b, _, _ = vision_ekf_log(true_scale=2.2, est_scale=2.0)
     _, _, an = analysis_of(b.data())
     e = an.ekf
@@ -379,17 +382,63 @@ def test_scale_ekf_convergence_final_values_and_true_scale():
     assert e["time_to_converge_s"] == pytest.approx(1.25)
     assert e["final"]["scale"] == pytest.approx(2.0)
     assert e["final"]["bias_m"] == pytest.approx(0.1 + 0.001 * 29.75, abs=1e-6)
-    assert e["true_scale"] == pytest.approx(2.2, rel=5e-3)
-    assert e["scale_error_pct"] == pytest.approx(100 * (2.0 / 2.2 - 1), abs=0.5)
+    # a circle is no hover: the scale error is defined over the hover only
+    assert "true_scale" not in e and "hover" in e["true_scale_note"]
 
 
-def test_umeyama_scale_recovers_a_rotated_scaled_copy():
-    rng = np.random.default_rng(2)
-    src = rng.normal(size=(200, 3))
-    c, s = math.cos(0.7), math.sin(0.7)
-    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    dst = 3.5 * src @ rot.T + np.array([1.0, -2.0, 0.5])
-    assert umeyama_scale(src, dst) == pytest.approx(3.5)
+def vslam_hover_log(offset_m=(0.02, -0.03, -0.05), amp_m=(0.004, 0.002, 0.003),
+                    lam_true=0.66, lam_est=0.65, height_m=1.4):
+    """20 s of hover over a fixed setpoint (1, 2, -1.4) with truth (HIL_STATE_QUATERNION at
+    100 Hz, a sine about the setpoint of ``amp_m``), flown in a VSLAM frame displaced by
+    ``offset_m`` (vision = truth - offset, setpoints in the vision frame), and the scale EKF
+    reporting ``lam_est`` and the height that explains the map height ``lam_true x h``."""
+    b = fx.TlogBuilder()
+    fx.home_position(b, 0.0)
+    sp = np.array([1.0, 2.0, -height_m])
+    off = np.array(offset_m)
+    ts = np.arange(0.0, 20.0, 0.01)
+    w = 2 * math.pi * 0.5 * ts
+    err = np.stack([amp_m[0] * np.sin(w), amp_m[1] * np.cos(w), amp_m[2] * np.sin(2 * w)], 1)
+    truth = sp + off + err  # in the sim's frame
+    vel = np.gradient(truth, ts, axis=0)
+    lat, lon, alt = fx.ned_to_geodetic(truth)
+    for i, t in enumerate(ts):
+        fx.hil_state(b, float(t), lat[i], lon[i], alt[i], vel[i])
+        if i % 10 == 0:
+            fx.local_position(b, float(t), truth[i] - off)
+            fx.position_target(b, float(t), sp)
+            fx.vision_estimate(b, float(t) + 0.03, float(t), truth[i] - off, 0)
+        if i % 25 == 0:
+            h = -truth[i, 2]
+            fx.named_value(b, float(t), "VS_STATE", 2.0)
+            fx.named_value(b, float(t), "EKF_SCALE", lam_est)
+            fx.named_value(b, float(t), "EKF_HGT", lam_true * h / lam_est)
+            fx.named_value(b, float(t), "EKF_BIAS", 0.1)
+            fx.named_value(b, float(t), "EKF_CONV", 1.0)
+    return b
+
+
+def test_a_vslam_hover_is_measured_in_the_vision_frame_with_its_scale_error():
+    _, _, an = analysis_of(vslam_hover_log().data())
+    assert an.position_source == "truth" and an.reference == "setpoint"
+    assert an.frame_offset_m == pytest.approx((0.02, -0.03, -0.05), abs=1e-3)
+    # without the offset in the error: the sine alone (whole periods), to the truth's
+    # quantisation in the log (1 mm altitude, fused 11 mm latitude steps)
+    assert an.hover_rms_m["x"] == pytest.approx(0.004 / math.sqrt(2), abs=5e-4)
+    assert an.hover_rms_m["y"] == pytest.approx(0.002 / math.sqrt(2), abs=5e-4)
+    assert an.hover_rms_m["z"] == pytest.approx(0.003 / math.sqrt(2), abs=5e-4)
+    e = an.ekf
+    assert e["true_scale"] == pytest.approx(0.66, rel=1e-3)
+    assert e["scale_estimate"] == pytest.approx(0.65, rel=1e-6)
+    assert e["scale_error_pct"] == pytest.approx(100 * (1 - 0.65 / 0.66), abs=0.1)
+
+
+def test_without_vslam_status_the_truth_is_not_registered():
+    # the same flight without the companion's status (as a mocap flight): the offset stays in
+    d = parse_tlog(vslam_hover_log().data(), WANTED_TYPES)
+    an = analyze(extract([r for r in d.records if r.msg.get_type() != "NAMED_VALUE_FLOAT"]))
+    assert an.frame_offset_m is None
+    assert an.hover_rms_m["z"] == pytest.approx(math.sqrt(0.05 ** 2 + 0.003 ** 2 / 2), abs=1e-3)
 
 
 # -- figures ------------------------------------------------------------------------------
@@ -416,8 +465,7 @@ def test_figures_draw_the_expected_series(tmp_path):
     step = fig_reference_step(log, an)
     assert {"command", "position (estimate)"} <= labels(step)
     assert fig_scale_ekf(log, an) is None  # no EKF in this log
-    eb, _, _ = vision_ekf_log()
-    _, elog, ean = analysis_of(eb.data())
+    _, elog, ean = analysis_of(vslam_hover_log().data())
     ekf = fig_scale_ekf(elog, ean)
     assert {"filter height [m]", "VSLAM height [map units]", "estimated scale",
             "pressure bias [m]", "converged"} <= labels(ekf)
@@ -488,13 +536,16 @@ def hover_indoor_run(tmp_path_factory):
     return json.loads((out / "report.json").read_text()), out
 
 
-def test_hover_indoor_rms_matches_report_json_to_1mm(hover_indoor_run, tmp_path):
+def test_hover_indoor_rms_matches_the_truth_record_to_1mm(hover_indoor_run, tmp_path):
     rep, out = hover_indoor_run
     doc = analyze_file(out / "flight.tlog", tmp_path / "figs")
     assert doc["position_source"] == "truth" and doc["reference"] == "setpoint"
     assert doc["read"]["packets_skipped"] == 0
+    assert doc["frame_offset_m"] is None  # mocap: the truth's own frame
+    want = expected_hover_rms_m(out, *rep["hover_phase_s"])
     for axis in ("x", "y", "z", "xy"):
-        assert doc["hover_rms_m"][axis] == pytest.approx(rep["hover_rms_m"][axis], abs=1e-3)
+        assert doc["hover_rms_m"][axis] == pytest.approx(want[axis], abs=1e-3)
+        assert rep["hover_rms_m"][axis] == pytest.approx(want[axis], abs=1e-6)
     ((a, b),) = doc["table_i"]["hover_phase_s"]
     assert (a, b) == pytest.approx(tuple(rep["hover_phase_s"]), abs=0.01)
     assert doc["table_i"]["height_m"] == pytest.approx(1.4, abs=0.05)
@@ -508,6 +559,7 @@ def test_hover_indoor_tlog_read_by_the_cli(hover_indoor_run, capsys):
     rep, out = hover_indoor_run
     assert main(["log", "analyze", str(out / "flight.tlog"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert doc["hover_rms_m"]["xy"] == pytest.approx(rep["hover_rms_m"]["xy"], abs=1e-3)
+    want = expected_hover_rms_m(out, *rep["hover_phase_s"])
+    assert doc["hover_rms_m"]["xy"] == pytest.approx(want["xy"], abs=1e-3)
     assert doc["takeoffs_s"] and doc["landings_s"] and doc["touchdowns_s"]
     assert read_tlog(out / "flight.tlog").stats.packets_ok == doc["read"]["packets_ok"]

@@ -1,0 +1,122 @@
+"""The flight metrics (gcs_cli/metrics.py) on signals whose figures are known by construction.
+
+GIVEN synthetic errors, step responses, vision offsets and scale histories
+WHEN the metrics are computed
+THEN they are the figures the construction fixes (stated in each test).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs_cli.metrics import (
+    at_or_after,
+    disturbance_response,
+    frame_registration_m,
+    hover_rms_m,
+    last_in,
+    scale_convergence,
+    scale_error_pct,
+    true_scale,
+    window_mask,
+)
+
+
+def test_hover_rms_of_whole_sine_periods_is_amplitude_over_sqrt2():
+    t = np.arange(0.0, 20.0, 0.01)
+    w = 2 * math.pi * 0.5 * t
+    err = np.stack([0.04 * np.sin(w), 0.03 * np.cos(w), 0.01 * np.sin(2 * w)], axis=1)
+    r = hover_rms_m(err, np.ones(len(t), bool))
+    assert r["x"] == pytest.approx(0.04 / math.sqrt(2), abs=1e-9)
+    assert r["y"] == pytest.approx(0.03 / math.sqrt(2), abs=1e-9)
+    assert r["z"] == pytest.approx(0.01 / math.sqrt(2), abs=1e-9)
+    assert r["xy"] == pytest.approx(math.sqrt((0.04 ** 2 + 0.03 ** 2) / 4), abs=1e-9)
+
+
+def test_window_mask_is_half_open_and_leaves_the_response_spans_out():
+    t = np.arange(0.0, 10.0, 1.0)
+    m = window_mask(t, 2.0, 8.0, [(4.0, 6.0)])
+    assert t[m].tolist() == [2.0, 3.0, 6.0, 7.0]
+
+
+def test_hover_rms_ignores_samples_outside_the_mask_and_nan():
+    err = np.array([[1.0, 1.0, 1.0], [0.1, 0.2, np.nan], [0.1, 0.2, 0.3]])
+    r = hover_rms_m(err, np.array([False, True, True]))
+    assert r["x"] == pytest.approx(0.1) and r["y"] == pytest.approx(0.2)
+    assert r["z"] == pytest.approx(0.3)
+
+
+def test_disturbance_response_of_a_damped_push():
+    # Error on y: 0 before t0 = 5 s, then 0.3 sin(pi (t - 5)) for 1 s (peak 0.3 m at 5.5 s),
+    # then an undershoot of -0.06 m (a half sine over 1 s), then 0; x, z stay 0.
+    t = np.arange(0.0, 15.0, 0.005)
+    e = np.zeros((len(t), 3))
+    a = (t >= 5.0) & (t < 6.0)
+    e[a, 1] = 0.3 * np.sin(math.pi * (t[a] - 5.0))
+    b = (t >= 6.0) & (t < 7.0)
+    e[b, 1] = -0.06 * np.sin(math.pi * (t[b] - 6.0))
+    r = disturbance_response(t, e, 5.0, 13.0, axis=1)
+    assert r is not None
+    assert r.peak_deviation_m == pytest.approx(0.3, abs=1e-6) and r.sign == 1
+    # band max(0.05, 0.03) = 0.05: the undershoot leaves it too; the last sample outside is
+    # where 0.06 sin(pi (s - 1)) comes back under 0.05
+    s_last = 2.0 - math.asin(0.05 / 0.06) / math.pi
+    assert r.settle_time_s == pytest.approx(s_last, abs=0.006)
+    assert r.overshoot_m == pytest.approx(0.06, abs=1e-6)
+    assert r.overshoot_ratio == pytest.approx(0.2, abs=1e-5)
+    assert r.max_deviation_m["y"] == pytest.approx(0.3, abs=1e-6)
+    assert r.max_deviation_m["x"] == 0.0 and r.max_deviation_m["z"] == 0.0
+
+
+def test_disturbance_response_that_never_settles_is_nan_and_empty_window_is_none():
+    t = np.arange(0.0, 10.0, 0.01)
+    e = np.zeros((len(t), 3))
+    e[t >= 5.0, 0] = -0.2  # a held offset: still outside at the window's end
+    r = disturbance_response(t, e, 5.0, 9.0, axis=0)
+    assert r is not None and r.sign == -1 and math.isnan(r.settle_time_s)
+    assert disturbance_response(t, e, 20.0, 25.0, axis=0) is None
+
+
+def test_at_or_after_takes_the_first_sample_not_before():
+    ts = np.array([0.0, 1.0, 2.0])
+    v = np.array([10.0, 11.0, 12.0])
+    assert at_or_after(ts, v, np.array([0.0, 0.5, 1.0, 1.2, 5.0])).tolist() == [
+        10.0, 11.0, 11.0, 12.0, 12.0]
+
+
+def test_frame_registration_recovers_a_constant_offset():
+    rng = np.random.default_rng(4)
+    truth = rng.normal(size=(200, 3))
+    offset = np.array([0.01, -0.02, -0.05])
+    vision = truth - offset + rng.normal(scale=1e-4, size=(200, 3))
+    m = np.ones(200, bool)
+    m[:50] = False
+    vision[:50] += 5.0  # outside the mask: must not count
+    assert frame_registration_m(truth, vision, m) == pytest.approx(offset, abs=5e-5)
+    assert frame_registration_m(truth, vision, np.zeros(200, bool)).tolist() == [0, 0, 0]
+
+
+def test_true_scale_is_the_median_ratio_above_the_ground_and_error_is_absolute():
+    h = np.array([0.1, 1.0, 1.2, 1.4, 1.4, np.nan])
+    hv = np.array([5.0, 0.65, 0.78, 0.91, np.nan, 1.0])  # 0.65 map units / m; ground 5
+    mask = np.ones(6, bool)
+    assert true_scale(hv, h, mask) == pytest.approx(0.65)
+    assert math.isnan(true_scale(hv, h, np.zeros(6, bool)))
+    assert scale_error_pct(0.6435, 0.65) == pytest.approx(1.0)
+    assert scale_error_pct(0.6565, 0.65) == pytest.approx(1.0)
+    assert last_in(np.array([1.0, 2.0, 3.0]), np.array([True, True, False])) == 2.0
+
+
+def test_scale_convergence_from_the_map():
+    # Map at 10 s; the estimate is 10 % off until 11.5 s, then 1 % off to the landing at 20.
+    t = np.arange(9.0, 22.0, 0.1)
+    lam = np.where(t < 11.5 - 1e-9, 0.715, 0.6565)
+    lam[t < 10.0 - 1e-9] = np.nan
+    conv, err2 = scale_convergence(t, lam, 0.65, 10.0, 20.0)
+    assert conv == pytest.approx(1.5, abs=1e-9)
+    assert err2 == pytest.approx(1.0, abs=1e-6)  # at 12 s
+    conv, err2 = scale_convergence(t, lam, 0.65, math.nan, 20.0)
+    assert math.isnan(conv) and math.isnan(err2)

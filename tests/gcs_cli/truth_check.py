@@ -1,0 +1,79 @@
+"""Expected flight figures recomputed from a SITL run's own records with a few lines of
+numpy, independently of gcs_cli.metrics (the code under test): the sim's truth record
+(``truth.npz``: t_s, n_m, e_m, d_m, ...), the autopilot's commands and the vision
+positions read from the tlog with pymavlink, the companion's record (``companion.npz``).
+
+Where the definition is a choice (gcs_cli/metrics.py's docstring), the choice is restated
+here, not imported: the truth is interpolated at the vision stamps (the metrics take the
+sample at or after), which differs by well under a millimetre at 200 Hz.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pymavlink import mavutil
+
+
+def _truth(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    z = np.load(run / "truth.npz")
+    cols = [str(c) for c in z["columns"]]
+    d = z["data"]
+    return d[:, cols.index("t_s")], d[:, [cols.index(c) for c in ("n_m", "e_m", "d_m")]]
+
+
+def _tlog(run: Path, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """(times [s], xyz [m]) of one message type in the tlog: POSITION_TARGET_LOCAL_NED from
+    the autopilot (time_boot_ms), VISION_POSITION_ESTIMATE (its own usec stamp)."""
+    log = mavutil.mavlink_connection(str(run / "flight.tlog"), dialect="common",
+                                     robust_parsing=True)
+    rows: dict[float, tuple[float, float, float]] = {}
+    while (m := log.recv_match(type=kind)) is not None:
+        if kind == "POSITION_TARGET_LOCAL_NED" and m.get_srcComponent() == 1:
+            rows[m.time_boot_ms * 1e-3] = (m.x, m.y, m.z)
+        elif kind == "VISION_POSITION_ESTIMATE":
+            rows[m.usec * 1e-6] = (m.x, m.y, m.z)
+    t = np.array(sorted(rows))
+    return t, np.array([rows[k] for k in t]).reshape(-1, 3)
+
+
+def expected_registration_m(run: Path, a_s: float, b_s: float) -> np.ndarray:
+    """Mean of truth minus vision position over the vision positions stamped in [a, b)."""
+    tt, pt = _truth(run)
+    tv, pv = _tlog(run, "VISION_POSITION_ESTIMATE")
+    m = (tv >= a_s) & (tv < b_s)
+    truth = np.stack([np.interp(tv[m], tt, pt[:, i]) for i in range(3)], axis=1)
+    return (truth - pv[m]).mean(axis=0)
+
+
+def expected_hover_rms_m(run: Path, a_s: float, b_s: float,
+                         registration_m: np.ndarray | None = None) -> dict[str, float]:
+    """RMS over the truth samples in [a, b) of (truth - registration) minus the command held
+    since its last sample: x, y, z and xy [m]."""
+    tt, pt = _truth(run)
+    ts, ps = _tlog(run, "POSITION_TARGET_LOCAL_NED")
+    k = np.searchsorted(ts, tt, side="right") - 1
+    m = (tt >= a_s) & (tt < b_s) & (k >= 0)
+    e = pt[m] - (0.0 if registration_m is None else registration_m) - ps[k[m]]
+    r = np.sqrt(np.mean(e ** 2, axis=0))
+    return {"x": float(r[0]), "y": float(r[1]), "z": float(r[2]),
+            "xy": float(np.sqrt(np.mean(e[:, :2] ** 2)))}
+
+
+def expected_scale_error_pct(run: Path, a_s: float, b_s: float) -> float:
+    """From the companion's record: true scale the median over the frames in [a, b) more
+    than 0.2 m up of the map height h_v over the true height; the estimate the last finite
+    scale in [a, b); the error 100 |estimate / true - 1|."""
+    tt, pt = _truth(run)
+    z = np.load(run / "companion.npz")
+    cols = [str(c) for c in z["columns"]]
+    d = z["data"]
+    t = d[:, cols.index("time_usec")] * 1e-6
+    hv, lam = d[:, cols.index("h_v")], d[:, cols.index("scale")]
+    h = -np.interp(t, tt, pt[:, 2])
+    hover = (t >= a_s) & (t < b_s)
+    ok = hover & np.isfinite(hv) & (h > 0.2)
+    lam_true = np.median(hv[ok] / h[ok])
+    est = lam[hover & np.isfinite(lam)][-1]
+    return float(100.0 * abs(est / lam_true - 1.0))
