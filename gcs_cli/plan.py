@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from wire.config import non_finite_path
+from wire.config import non_finite_path, read_text
 
 EARTH_RADIUS_M = 6_371_000.0  # the autopilot's local-tangent-plane projection radius
 NAN = math.nan
@@ -349,12 +349,7 @@ def load(path: str | Path) -> Plan:
     """Read a ``.plan`` or ``.csv`` mission file."""
     p = Path(path)
     kind = _kind(p)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PlanError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise PlanError(f"{p}: not a text file") from None
+    text = read_text(p, PlanError, not_text="not a text file")
     return parse_plan(text, str(p)) if kind == "plan" else parse_csv(text, str(p))
 
 

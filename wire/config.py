@@ -90,16 +90,26 @@ def non_finite_path(obj: Any, path: str = "") -> str | None:
     return None
 
 
+def read_text(path: str | Path, error: type[Exception] = ConfigError,
+              encoding: str = "utf-8",
+              not_text: str = "not UTF-8 text (a JSON file is expected)") -> str:
+    """The text of the file ``path``; an unreadable file raises ``error`` with
+    ``"<path>: cannot read: <why>"``, one that is not ``encoding`` text ``"<path>:
+    <not_text>"``. (The one place files are read for configuration, keys and plans.)"""
+    p = Path(path)
+    try:
+        return p.read_text(encoding=encoding)
+    except OSError as exc:
+        raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{p}: {not_text}") from None
+
+
 def read_json(path: str | Path, error: type[ConfigError] = ConfigError) -> Any:
     """Read a JSON file, turning I/O and syntax errors into ``error`` naming the file
     (also NaN and infinities, which Python's json reads but no schema bound refuses)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise error(f"{p}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise error(f"{p}: not UTF-8 text (a JSON file is expected)") from None
+    text = read_text(p, error)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -41,6 +41,7 @@ from pathlib import Path
 
 from fastcrc import crc16
 
+from wire.config import read_text
 from wire.mav import mavlink
 
 KEY_ENV = "MONOFLIGHT_SIGNING_KEY"
@@ -91,13 +92,8 @@ def load_key(path: str | Path | None, env: Mapping[str, str] | None = None) -> b
     Raises :class:`SigningKeyError` naming the file or variable when it is unusable."""
     if path is not None:
         p = Path(path)
-        try:
-            text = p.read_text(encoding="ascii")
-        except OSError as exc:
-            raise SigningKeyError(f"{p}: cannot read: {exc.strerror or exc}") from None
-        except UnicodeDecodeError:
-            raise SigningKeyError(f"{p}: not a text file (expected 64 hex digits or "
-                                  f"base64)") from None
+        text = read_text(p, SigningKeyError, "ascii",
+                         "not a text file (expected 64 hex digits or base64)")
         return parse_key(text, str(p))
     environ = os.environ if env is None else env
     value = environ.get(KEY_ENV)
