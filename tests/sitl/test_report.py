@@ -1,0 +1,111 @@
+"""The SITL report (sitl/report.py) and `gcs log analyze` on one real camera flight (issue 13).
+
+GIVEN one `sitl run --scenario scenarios/hover_indoor.json --vision camera --seed 1
+      --isolated` flight
+WHEN its report.json is read and its tlog analysed by `gcs log analyze`
+THEN report.json reads back into the typed FlightReport and writes the same text again,
+     the report's hover RMS and scale error are the ones recomputed here from the run's own
+     records (truth.npz, the tlog's commands and vision positions, companion.npz; see
+     tests/gcs_cli/truth_check.py), and `gcs log analyze` gives the same hover RMS to 1 mm
+     per axis and the same scale error to 0.1 percentage points, its VSLAM frame
+     registration to its truth's quantisation.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_cli.log_cli import analyze_file
+from sitl.report import FlightReport
+from tests.gcs_cli.truth_check import (
+    expected_hover_rms_m,
+    expected_registration_m,
+    expected_scale_error_pct,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+RMS_TOL_M = 1e-3
+SCALE_TOL_PP = 0.1
+HOME_STEP_M = 0.0112  # 1e-7 deg of latitude [m]
+
+
+@pytest.fixture(scope="module")
+def camera_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report_cam") / "run"
+    r = subprocess.run([sys.executable, "-m", "sitl.launcher", "run", "--scenario",
+                        str(REPO / "scenarios" / "hover_indoor.json"), "--vision", "camera",
+                        "--seed", "1", "--speed", "0", "--isolated", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads((out / "report.json").read_text()), out
+
+
+@pytest.fixture(scope="module")
+def analysis(camera_run, tmp_path_factory):
+    _, out = camera_run
+    return analyze_file(out / "flight.tlog", tmp_path_factory.mktemp("report_cam_figs"))
+
+
+def test_report_json_round_trips_through_the_typed_report(camera_run):
+    rep, out = camera_run
+    text = (out / "report.json").read_text()
+    fr = FlightReport.from_json(text)
+    assert fr.camera is not None and fr.vision == "camera"
+    assert fr.hover_rms_m == rep["hover_rms_m"]
+    assert fr.camera.frame_offset_m == tuple(rep["frame_offset_m"])
+    assert "commands" in fr.extra  # added by the launcher, kept
+    assert fr.to_json() == text
+    assert list(fr.to_dict()) == list(rep)
+
+
+def test_report_figures_are_the_ones_recomputed_from_the_records(camera_run):
+    rep, out = camera_run
+    a, b = rep["hover_phase_s"]
+    reg = expected_registration_m(out, a, b)
+    assert np.asarray(rep["frame_offset_m"]) == pytest.approx(reg, abs=RMS_TOL_M)
+    want = expected_hover_rms_m(out, a, b, reg)
+    for axis in ("x", "y", "z", "xy"):
+        assert rep["hover_rms_m"][axis] == pytest.approx(want[axis], abs=RMS_TOL_M)
+    # the registration matters at this size: without it z is off by centimetres
+    assert abs(expected_hover_rms_m(out, a, b)["z"] - want["z"]) > 0.01
+    assert rep["scale"]["error_pct"] == pytest.approx(expected_scale_error_pct(out, a, b),
+                                                      abs=SCALE_TOL_PP)
+
+
+def test_log_analyze_gives_the_reports_figures_on_a_camera_flight(camera_run, analysis):
+    rep, out = camera_run
+    doc = analysis
+    assert doc["position_source"] == "truth" and doc["reference"] == "setpoint"
+    assert doc["read"]["packets_skipped"] == 0
+    for axis in ("x", "y", "z"):
+        assert doc["hover_rms_m"][axis] == pytest.approx(rep["hover_rms_m"][axis],
+                                                         abs=RMS_TOL_M)
+    assert doc["ekf"]["scale_error_pct"] == pytest.approx(rep["scale"]["error_pct"],
+                                                          abs=SCALE_TOL_PP)
+    # The log's registration is in its own truth's frame: HIL_STATE_QUATERNION anchored at
+    # HOME_POSITION, whose latitude and longitude are quantised to 1e-7 deg (11 mm), so
+    # north and east may differ from truth.npz's by half a step; the altitude is in mm.
+    reg = expected_registration_m(out, *rep["hover_phase_s"])
+    assert np.asarray(doc["frame_offset_m"][:2]) == pytest.approx(reg[:2], abs=HOME_STEP_M / 2)
+    assert doc["frame_offset_m"][2] == pytest.approx(reg[2], abs=RMS_TOL_M)
+
+
+def test_log_analyze_figures_against_the_records_directly(camera_run, analysis):
+    # The same figures against the independent recomputation over the log's own hover
+    # window (it starts at the companion's hold after the VSLAM init, later than the
+    # scenario's; both end at the landing command).
+    rep, out = camera_run
+    ((a, b),) = analysis["table_i"]["hover_phase_s"]
+    assert b == pytest.approx(rep["hover_phase_s"][1], abs=0.01)
+    assert rep["hover_phase_s"][0] <= a <= rep["hover_phase_s"][0] + 3.0
+    want = expected_hover_rms_m(out, a, b, expected_registration_m(out, a, b))
+    for axis in ("x", "y", "z"):
+        assert analysis["hover_rms_m"][axis] == pytest.approx(want[axis], abs=RMS_TOL_M)
+    assert analysis["ekf"]["scale_error_pct"] == pytest.approx(
+        expected_scale_error_pct(out, a, b), abs=SCALE_TOL_PP)
