@@ -8,8 +8,9 @@ WHEN `sitl faults --short` flies each fault case (vision dropouts of 2 s and 10 
      VSLAM reset on a leg)
 THEN each case's figures (sitl/faults.py measures them and writes faults.md and
      faults.json) lie within the bounds this test states for them (BOUNDS below; the
-     verdicts faults.py computed with its own thresholds are not read), nothing crashes (clean exits, no traceback, tilt
-     under 60 degrees, touchdowns under 1 m/s) and the tlog reads to its last packet.
+     verdicts faults.py computed with its own thresholds are not read), nothing crashes
+     (clean exits, no traceback, tilt under 45 degrees, touchdowns under 1 m/s) and the
+     tlog reads to its last packet.
 
 The flights take about 4 minutes on a quiet 2-core machine (mocap cases ~15 s each,
 camera cases ~40 s). The 30-minute soak (`sitl faults --soak`) is not run here.
