@@ -69,15 +69,37 @@ class MapAlignment:
 
     def height_above_ground_map(self, p_map: np.ndarray, points_map: np.ndarray) -> float:
         """The VSLAM height ``h_v`` [map units, up] (the scale EKF's measurement, paper
-        eq. 5): the camera's height above the ground plane, as the median vertical distance
-        to the map points it tracks (N, 3), so that ``h_v = lambda p_z`` with ``p_z`` the
-        metric height above the ground, as the paper's pressure height ``p_z + b`` is.
-        NaN with fewer than 10 points."""
+        eq. 5): the camera centre's distance to the ground plane of the map points (N, 3),
+        so that ``h_v = lambda p_z`` with ``p_z`` the metric height above the ground, as the
+        paper's pressure height ``p_z + b`` is. NaN with fewer than 10 points.
+
+        The plane is fitted to the points (:func:`fit_ground_plane`), so ``h_v`` does not
+        depend on which part of the map the camera sees: pass the whole map, not the points
+        tracked in this frame. With the median depth of the tracked points, a two-view map
+        whose depth errors vary across the ground (outer points of a wide lens triangulated
+        over a short baseline) made ``h_v`` step by 2.6 % while the vehicle drifted a few
+        centimetres in wind (``hover_outdoor`` seed 16), and the scale EKF, which cannot
+        tell that from a scale change in hover, ended 3.7 % off."""
+        return self.height_and_std_map(p_map, points_map)[0]
+
+    def height_and_std_map(self, p_map: np.ndarray,
+                           points_map: np.ndarray) -> tuple[float, float]:
+        """:meth:`height_above_ground_map` and the map's own uncertainty of it [map units]:
+        the robust scatter of the points about their plane (NaN when no plane was fitted).
+        A two-view map triangulated over a short baseline is rough; where it is, which
+        points the plane rests on moves ``h_v`` by about that much, whatever the camera's
+        own pose uncertainty (measured on ``hover_outdoor`` seed 16: ``h_v / p_z`` wandered
+        by +-0.7 % over the hover)."""
         pts = np.asarray(points_map, dtype=np.float64)
+        nan = float("nan")
         if pts.ndim != 2 or len(pts) < 10:
-            return float("nan")
+            return nan, nan
         down = self.r_ned_map[2]
-        return float(np.median(pts @ down) - down @ np.asarray(p_map, dtype=np.float64))
+        p = np.asarray(p_map, dtype=np.float64)
+        plane = fit_ground_plane(pts, down)
+        if plane is None:  # degenerate (points on a line): depth along the map's vertical
+            return float(np.median(pts @ down) - down @ p), nan
+        return float(plane.offset_map - plane.normal @ p), plane.sigma_map
 
     def position_ned(self, p_map: np.ndarray, scale: float) -> np.ndarray:
         """Metric NED position [m] of a camera centre in the map, ``scale`` = lambda [map
@@ -96,3 +118,44 @@ class MapAlignment:
         c = r @ np.asarray(cov_map, dtype=np.float64)[:3, :3] @ r.T / (scale * scale)
         d = r @ np.asarray(p_map, dtype=np.float64) / (scale * scale)
         return c + np.outer(d, d) * max(scale_var, 0.0)
+
+
+@dataclass(frozen=True)
+class GroundPlane:
+    """A plane fitted to map points: unit ``normal`` (3,) pointing down, ``offset_map`` with
+    ``normal . x = offset_map`` on it [map units], ``sigma_map``: the robust scatter of the
+    inliers about it (1.4826 MAD) [map units], ``inliers``: how many [count]."""
+
+    normal: np.ndarray
+    offset_map: float
+    sigma_map: float
+    inliers: int
+
+
+def fit_ground_plane(points_map: np.ndarray, down_map: np.ndarray,
+                     max_tilt_deg: float = 30.0) -> GroundPlane | None:
+    """Robust least-squares plane through map points (N, 3) [map units], its normal pointing
+    down (``n . down_map > 0``). Points more than 3 robust sigmas (1.4826 MAD) off the plane
+    (boxes, poles) are dropped and the plane refitted, twice. None when the points do not
+    span a plane (the two largest spreads differ by more than 100x) or its normal is more
+    than ``max_tilt_deg`` from ``down_map`` (not the ground)."""
+    pts = points_map[np.isfinite(points_map).all(axis=1)]
+    keep = np.ones(len(pts), dtype=bool)
+    normal = np.asarray(down_map, dtype=np.float64)
+    centre = np.zeros(3)
+    sigma = float("nan")
+    for _ in range(3):
+        sel = pts[keep]
+        if len(sel) < 10:
+            return None
+        centre = sel.mean(axis=0)
+        _, sv, vt = np.linalg.svd(sel - centre, full_matrices=False)
+        if not sv[1] > 0.01 * sv[0]:
+            return None
+        normal = vt[2] if vt[2] @ down_map >= 0.0 else -vt[2]
+        r = (pts - centre) @ normal
+        sigma = 1.4826 * float(np.median(np.abs(r[keep])))
+        keep = np.abs(r) <= 3.0 * sigma + 1e-12
+    if normal @ down_map < math.cos(math.radians(max_tilt_deg)) * np.linalg.norm(down_map):
+        return None
+    return GroundPlane(normal, float(normal @ centre), sigma, int(keep.sum()))

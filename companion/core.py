@@ -552,7 +552,7 @@ class CompanionCore:
             self.init.finished(t_usec, False, res.message)
             texts.append(f"VSLAM init: two-view map failed ({res.message})")
             return
-        pts = self.tracker.tracked().positions_map
+        pts = self.tracker.mapper.snapshot.positions  # the whole map, as every frame's h_v
         h_v = self.align.height_above_ground_map(pose.centre, pts)
         t0, h0_up = self._first
         h_v0 = self.align.height_above_ground_map(np.zeros(3), pts)  # the first view
@@ -630,13 +630,15 @@ class CompanionCore:
                 or self.init.active):
             return None
         p_map = track.position_map
-        h_v = al.height_above_ground_map(p_map, self.tracker.tracked().positions_map)
+        h_v, map_std = al.height_and_std_map(p_map, self.tracker.mapper.snapshot.positions)
         if math.isfinite(h_v):
-            # the measurement's noise from the tracker's own covariance of this frame (the
-            # camera centre's vertical variance in the map), not one constant: a frame
-            # tracked on few or poorly spread points weighs less
+            # the measurement's noise from this frame, not one constant: the tracker's
+            # covariance of the camera centre (vertical, in the map) plus the map's own
+            # roughness about its ground plane
             down = al.r_ned_map[2]
             var_v = float(down @ np.asarray(track.covariance)[:3, :3] @ down)
+            if math.isfinite(map_std):
+                var_v += map_std * map_std
             self.ekf.update_vision(min(t_usec, max(self._ekf_t, 0)), h_v,
                                    std_map=math.sqrt(var_v) if var_v > 0.0 else NAN)
         self.last_h_v = h_v

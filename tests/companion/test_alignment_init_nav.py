@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.alignment import MapAlignment, quat_to_rot
+from companion.alignment import MapAlignment, fit_ground_plane, quat_to_rot
 from companion.init_procedure import InitAction, InitParams, InitPhase, InitProcedure
 from companion.navigator import Navigator, Waypoint
 from vision.camera import R_BODY_CAM
@@ -119,3 +119,53 @@ def test_navigator_flies_waypoints_with_holds_then_holds_the_last():
 def test_waypoint_rejects_bad_positions(bad):
     with pytest.raises(ValueError, match="waypoint"):
         Waypoint(bad)
+
+
+def _tilted_ground(tilt_deg: float, depth: float, n_side: int = 12, seed: int = 3,
+                   outliers: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Map points on a plane tilted ``tilt_deg`` about the map's x axis, ``depth`` below the
+    origin along its normal, plus ``outliers`` points 0.5 map units above it (boxes).
+    Returns (points (N, 3), the plane's unit normal pointing down)."""
+    rng = np.random.default_rng(seed)
+    a = math.radians(tilt_deg)
+    n = np.array([0.0, -math.sin(a), math.cos(a)])       # map z is down for a level camera
+    u = np.array([1.0, 0.0, 0.0])
+    v = np.cross(n, u)
+    g = np.linspace(-2.0, 2.0, n_side)
+    uu, vv = np.meshgrid(g, g)
+    pts = depth * n + uu.reshape(-1, 1) * u + vv.reshape(-1, 1) * v
+    pts = pts + rng.normal(0.0, 1e-3, pts.shape) * n
+    if outliers:
+        k = rng.choice(len(pts), outliers, replace=False)
+        pts[k] -= 0.5 * n
+    return pts, n
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 3.0, 10.0])
+def test_height_above_ground_is_the_distance_to_the_fitted_plane_wherever_the_camera_is(
+        tilt_deg):
+    """GIVEN a ground plane tilted against the map's vertical (an alignment error) with
+    boxes on it WHEN the camera moves sideways THEN h_v is its distance to the plane
+    (within 3 mm of 2 map units), not the depth along the map's vertical, which would change
+    by the sideways move times tan(tilt)."""
+    al = MapAlignment.at_first_keyframe((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+    pts, n = _tilted_ground(tilt_deg, 2.0, outliers=14)
+    for side in (0.0, 0.5, -0.8):
+        cam = np.array([0.0, side, 0.0])
+        expect = 2.0 - n @ cam
+        assert al.height_above_ground_map(cam, pts) == pytest.approx(expect, abs=3e-3)
+
+
+def test_the_ground_plane_is_none_for_a_wall_or_a_line():
+    down = np.array([0.0, 0.0, 1.0])
+    wall = np.column_stack([np.full(50, 1.0), np.linspace(-1, 1, 50),
+                            np.tile(np.linspace(0.5, 2.0, 10), 5)])
+    assert fit_ground_plane(wall, down) is None
+    line = np.column_stack([np.linspace(-1, 1, 20), np.zeros(20), np.full(20, 2.0)])
+    assert fit_ground_plane(line, down) is None
+    pts, n = _tilted_ground(5.0, 1.5)
+    plane = fit_ground_plane(pts, down)
+    assert plane is not None
+    assert plane.normal == pytest.approx(n, abs=1e-3)
+    assert plane.offset_map == pytest.approx(1.5, abs=1e-3)
+    assert plane.sigma_map == pytest.approx(1e-3, rel=0.3)  # the points' 1 mm scatter

@@ -47,9 +47,12 @@ def core_with_map(camera, mode: str, monkeypatch, baro_alt_m: float | None) -> C
     core = CompanionCore(camera, CompanionParams(scale_mode=mode), threaded_mapper=False)
     core.align = MapAlignment.at_first_keyframe((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, -H_FIRST_M))
     # ground points H_FIRST_M below the first view, in map units (camera z is down)
-    pts = np.column_stack([np.linspace(-1, 1, 30), np.linspace(1, -1, 30),
-                           np.full(30, SCALE * H_FIRST_M)])
+    g = np.linspace(-1, 1, 6)
+    gx, gy = np.meshgrid(g, g)
+    pts = np.column_stack([gx.ravel(), gy.ravel(), np.full(36, SCALE * H_FIRST_M)])
     monkeypatch.setattr(core.tracker, "tracked", lambda: SimpleNamespace(positions_map=pts))
+    # h_v is measured against the whole map's ground plane
+    monkeypatch.setattr(core.tracker.mapper, "_snapshot", SimpleNamespace(positions=pts))
     for k in range(1, 1001):  # 1 s of IMU at rest
         core.ekf.predict(k * 1000, 0.0)
     assert core.ekf.initialise(500_000, SCALE * H_FIRST_M, GROUND_ALT_M + H_FIRST_M,
