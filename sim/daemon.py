@@ -58,7 +58,7 @@ from wire.mav import Encoder, FastCodec, Parser, mavlink
 
 log = logging.getLogger("sim")
 
-MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_SAFETY_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 HISTORY_STEPS = 2000  # 2 s of truth kept for delayed capture
 SPIN_BEFORE_BLOCK = 400  # ~0.2 ms of polling for the autopilot's answer, then block
 SYNC_LATE_S = 0.25  # --speed > 0: a sync client's answer awaited this long [s wall], then late

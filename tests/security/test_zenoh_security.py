@@ -21,11 +21,10 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
-zenoh = pytest.importorskip("zenoh")
-
-from companion.zenoh_link import ZenohTelemetry  # noqa: E402
-from wire import zenoh_keys as keys  # noqa: E402
+from companion.zenoh_link import ZenohTelemetry
+from wire import zenoh_keys as keys
 
 ROOT = Path(__file__).resolve().parents[2]
 SECURE = ROOT / "docker" / "zenoh_secure"
