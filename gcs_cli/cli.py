@@ -10,9 +10,12 @@ vehicle's acknowledgement and then for the state it causes, says what happened i
 - 2: a usage error (bad arguments, a bad mission file, a link that cannot be opened);
 - 3: a timeout, or no vehicle on the link.
 
-The work is done by :mod:`gcs_cli.vehicle` (library, no printing) and
-:mod:`gcs_cli.plan` (mission files). Each subcommand group has its own ``add_*_parser``
-function; a subcommand sets ``func`` (``args -> exit status``) and :func:`main` runs it.
+The work is done by the library (no printing): :class:`gcs_cli.vehicle.Vehicle` and its
+capability modules (:mod:`gcs_cli.telemetry`, :mod:`gcs_cli.action`, :mod:`gcs_cli.mission`,
+:mod:`gcs_cli.param`, :mod:`gcs_cli.vslam`, :mod:`gcs_cli.recorder`), and
+:mod:`gcs_cli.plan` (mission files); this module prints and chooses the exit status. Each
+subcommand group has its own ``add_*_parser`` function; a subcommand sets ``func``
+(``args -> exit status``) and :func:`main` runs it.
 """
 
 from __future__ import annotations
@@ -27,22 +30,13 @@ from collections.abc import Callable
 from typing import Any
 
 from gcs_cli import plan
+from gcs_cli.action import Action
+from gcs_cli.connection import MAV_COMP_ID_VIO, Result, VehicleError
 from gcs_cli.dashboard import add_dashboard_parser
 from gcs_cli.log_cli import add_log_parser
-from gcs_cli.vehicle import (
-    MAV_COMP_ID_VIO,
-    Action,
-    Connection,
-    Mission,
-    Param,
-    Recorder,
-    Result,
-    Telemetry,
-    VehicleError,
-    VehicleStatus,
-    Vslam,
-    VslamStatus,
-)
+from gcs_cli.mission import Mission
+from gcs_cli.telemetry import VehicleStatus, VslamStatus
+from gcs_cli.vehicle import Vehicle
 from wire.px4_modes import ALIASES, mode_names
 from wire.signing import KEY_ENV, load_key
 
@@ -52,7 +46,7 @@ EXIT_USAGE = 2
 EXIT_TIMEOUT = 3
 DEFAULT_CONNECT = "udpin://0.0.0.0:14550"
 
-Handler = Callable[[Connection, argparse.Namespace, float], tuple[str, dict[str, Any]]]
+Handler = Callable[[Vehicle, argparse.Namespace, float], tuple[str, dict[str, Any]]]
 
 
 class UsageError(Exception):
@@ -108,8 +102,8 @@ def _vehicle(handler: Handler, default_timeout_s: float) -> Callable[[argparse.N
         except ValueError as exc:
             return _fail(args, "invalid_argument", f"signing key: {exc}", "", EXIT_USAGE)
         try:
-            with Connection(args.connect, args.sysid, signing_key=key) as conn:
-                text, data = handler(conn, args, timeout_s)
+            with Vehicle(args.connect, args.sysid, signing_key=key) as vehicle:
+                text, data = handler(vehicle, args, timeout_s)
         except VehicleError as exc:
             return _fail(args, exc.result.value, exc.message, exc.reason,
                          _exit_code(exc.result))
@@ -194,9 +188,9 @@ def status_text(st: VehicleStatus) -> str:
     return "\n".join(lines)
 
 
-def _status(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _status(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
             ) -> tuple[str, dict[str, Any]]:
-    st = Telemetry(conn).status(timeout_s)
+    st = vehicle.telemetry.status(timeout_s)
     return status_text(st), jsonable(st)
 
 
@@ -209,9 +203,9 @@ def add_status_parser(sub: Any, common: argparse.ArgumentParser) -> None:
 
 # -- actions -----------------------------------------------------------------------------
 def _action(call: Callable[[Action, argparse.Namespace, float], Any]) -> Handler:
-    def handler(conn: Connection, args: argparse.Namespace, timeout_s: float
+    def handler(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
                 ) -> tuple[str, dict[str, Any]]:
-        rep = call(Action(conn), args, timeout_s)
+        rep = call(vehicle.action, args, timeout_s)
         return rep.summary, jsonable(rep)
 
     return handler
@@ -252,8 +246,9 @@ def add_action_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 # -- waypoints ---------------------------------------------------------------------------
-def _component(args: argparse.Namespace) -> int:
-    return MAV_COMP_ID_VIO if args.companion else 1
+def _mission(vehicle: Vehicle, args: argparse.Namespace) -> Mission:
+    """The autopilot's mission, or with ``--companion`` the companion's waypoints."""
+    return vehicle.vslam.waypoints if args.companion else vehicle.mission
 
 
 def _describe(it: plan.Item) -> str:
@@ -272,45 +267,45 @@ def _describe(it: plan.Item) -> str:
     return f"{what} {where}{hold}"
 
 
-def _upload(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _upload(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
             ) -> tuple[str, dict[str, Any]]:
     pl = plan.load(args.file)
     items = list(pl.items)
     if args.companion and any(not it.is_local for it in items):
         # the companion flies local NED waypoints only: project global ones about home
-        home = Telemetry(conn).home(timeout_s)
+        home = vehicle.telemetry.home(timeout_s)
         for i, it in enumerate(items):
             if it.command != plan.MAV_CMD_NAV_WAYPOINT:
                 raise UsageError(f"{args.file}: item {i}: the companion flies waypoints only, "
                                  f"not command {it.command}")
             items[i] = plan.to_local(it, home.as_tuple)
-    rep = Mission(conn, _component(args)).upload(items, timeout_s)
+    rep = _mission(vehicle, args).upload(items, timeout_s)
     return (f"{rep.summary} from {args.file}",
             {"count": rep.count, "file": args.file, "items": jsonable(items)})
 
 
-def _download(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _download(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
               ) -> tuple[str, dict[str, Any]]:
-    mission = Mission(conn, _component(args))
+    mission = _mission(vehicle, args)
     items = mission.download(timeout_s)
     lines = [f"{len(items)} items on {mission.who}"
              + (f", written to {args.file}" if args.file else "")]
     lines += [f"  {i}: {_describe(it)}" for i, it in enumerate(items)]
     if args.file:
-        home = Telemetry(conn).home(timeout_s).as_tuple
+        home = vehicle.telemetry.home(timeout_s).as_tuple
         plan.save(args.file, plan.Plan(items, home))
     return "\n".join(lines), {"count": len(items), "file": args.file, "items": jsonable(items)}
 
 
-def _start(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _start(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
            ) -> tuple[str, dict[str, Any]]:
-    rep = Mission(conn, _component(args)).start(args.first, args.wait, timeout_s)
+    rep = _mission(vehicle, args).start(args.first, args.wait, timeout_s)
     return rep.summary, jsonable(rep)
 
 
-def _clear(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _clear(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
            ) -> tuple[str, dict[str, Any]]:
-    rep = Mission(conn, _component(args)).clear(timeout_s)
+    rep = _mission(vehicle, args).clear(timeout_s)
     return rep.summary, jsonable(rep)
 
 
@@ -342,21 +337,21 @@ def add_waypoints_parser(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 # -- VSLAM -------------------------------------------------------------------------------
-def _vslam_init(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _vslam_init(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
                 ) -> tuple[str, dict[str, Any]]:
-    rep = Vslam(conn).init(args.climb, timeout_s)
+    rep = vehicle.vslam.init(args.climb, timeout_s)
     return rep.summary, jsonable(rep)
 
 
-def _vslam_reset(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _vslam_reset(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
                  ) -> tuple[str, dict[str, Any]]:
-    rep = Vslam(conn).reset(timeout_s)
+    rep = vehicle.vslam.reset(timeout_s)
     return rep.summary, jsonable(rep)
 
 
-def _vslam_status(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _vslam_status(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
                   ) -> tuple[str, dict[str, Any]]:
-    st = Vslam(conn).status(timeout_s)
+    st = vehicle.vslam.status(timeout_s)
     return "\n".join(vslam_lines(st)), jsonable(st)
 
 
@@ -380,24 +375,24 @@ def _fmt_param(name: str, value: float, is_int: bool) -> str:
     return f"{name} = {int(value)}" if is_int else f"{name} = {value:.7g}"
 
 
-def _param_list(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _param_list(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
                 ) -> tuple[str, dict[str, Any]]:
-    vals = Param(conn).list(timeout_s)
+    vals = vehicle.param.list(timeout_s)
     if args.prefix:
         vals = [v for v in vals if v.name.startswith(args.prefix.upper())]
     text = "\n".join(_fmt_param(v.name, v.value, v.is_int) for v in vals)
     return text, {"params": {v.name: v.value for v in vals}}
 
 
-def _param_get(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _param_get(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
                ) -> tuple[str, dict[str, Any]]:
-    v = Param(conn).get(args.name, timeout_s)
+    v = vehicle.param.get(args.name, timeout_s)
     return _fmt_param(v.name, v.value, v.is_int), {"name": v.name, "value": v.value}
 
 
-def _param_set(conn: Connection, args: argparse.Namespace, timeout_s: float
+def _param_set(vehicle: Vehicle, args: argparse.Namespace, timeout_s: float
                ) -> tuple[str, dict[str, Any]]:
-    v = Param(conn).set(args.name, args.value, timeout_s)
+    v = vehicle.param.set(args.name, args.value, timeout_s)
     return f"set {_fmt_param(v.name, v.value, v.is_int)}", {"name": v.name, "value": v.value}
 
 
@@ -430,8 +425,8 @@ def _record(args: argparse.Namespace) -> int:
     except ValueError as exc:
         return _fail(args, "invalid_argument", f"signing key: {exc}", "", EXIT_USAGE)
     try:
-        with Connection(args.connect, args.sysid, signing_key=key) as conn:
-            rec = Recorder(conn, args.file)
+        with Vehicle(args.connect, args.sysid, signing_key=key) as vehicle:
+            rec = vehicle.recorder(args.file)
             rec.start()
             if not args.json:
                 print(f"recording {args.connect} to {args.file}"
