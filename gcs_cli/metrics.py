@@ -56,7 +56,8 @@ __all__ = [
     "AXES", "RECOVERY_S", "SETTLE_BAND_M", "OVERSHOOT_WINDOW_S", "PRE_ONSET_S",
     "MIN_TRUE_HEIGHT_M", "SCALE_BAND", "Response", "rms", "window_mask", "hover_rms_m",
     "disturbance_response", "at_or_after", "frame_registration_m", "true_scale", "last_in",
-    "scale_error_pct", "scale_convergence", "pressure_bias_true_m",
+    "scale_error_pct", "scale_convergence", "pressure_bias_true_m", "scale_rms_error_pct",
+    "time_in_s", "largest_step_m",
 ]
 
 AXES = ("x", "y", "z")
@@ -187,21 +188,23 @@ def scale_error_pct(estimate: float, true: float) -> float:
 
 
 def scale_convergence(t_s: np.ndarray, scale: np.ndarray, lam_true: float, t_map_s: float,
-                      end_s: float) -> tuple[float, float]:
+                      end_s: float, band: float = SCALE_BAND) -> tuple[float, float]:
     """How fast the scale estimate ``scale`` (N,) at times ``t_s`` [s] (N,) reached the
     true scale ``lam_true``, counted from the map's initialisation ``t_map_s`` [s] to
     ``end_s`` [s] (the landing command).
 
     Returns ``converged_after_s``: from ``t_map_s`` to the first sample after which the
-    relative error stays under ``SCALE_BAND`` until ``end_s`` (0 if it always did, NaN if
-    it never settled or there is no map), and ``error_pct_2s_after_init``: the error [%] at
-    the first finite estimate 2 s after ``t_map_s`` (NaN without one).
+    relative error stays under ``band`` (default ``SCALE_BAND``, the report's 2 %; ``sitl
+    experiments``' Fig. 7 also reports 5 %) until ``end_s`` (0 if it always did, NaN if it
+    never settled or there is no map; a sample without an estimate counts as outside), and
+    ``error_pct_2s_after_init``: the error [%] at the first finite estimate 2 s after
+    ``t_map_s`` (NaN without one).
     """
     rel = np.abs(scale / lam_true - 1.0)
     fin = np.isfinite(scale)
     have_map = bool(np.isfinite(t_map_s))
     flying = (t_s >= t_map_s) & (t_s < end_s) if have_map else np.zeros(len(t_s), bool)
-    bad = np.flatnonzero(~(rel < SCALE_BAND) & flying)
+    bad = np.flatnonzero(~(rel < band) & flying)
     at2 = np.flatnonzero((t_s >= t_map_s + 2.0) & fin) if have_map else np.zeros(0, np.int64)
     if not flying.any():
         conv = float("nan")
@@ -222,3 +225,29 @@ def pressure_bias_true_m(baro_alt_m: np.ndarray, true_height_m: np.ndarray,
     pressure samples (white noise averages out); NaN if none."""
     ok = mask & np.isfinite(baro_alt_m)
     return float(np.mean(baro_alt_m[ok] - true_height_m[ok])) if ok.any() else float("nan")
+
+
+def scale_rms_error_pct(scale: np.ndarray, lam_true: float, mask: np.ndarray) -> float:
+    """The scale's RMS relative error [%]: ``100 rms(scale / lam_true - 1)`` over ``mask``
+    (N,) on the finite estimates of ``scale`` (N,) [map units / m] against the true scale
+    ``lam_true`` [map units / m]; NaN if none. ``sitl experiments`` takes it from the map's
+    initialisation to the landing command (every frame the filter flew on, not only its
+    end value)."""
+    return 100.0 * rms(scale[mask] / lam_true - 1.0)
+
+
+def time_in_s(t_s: np.ndarray, state: np.ndarray, mask: np.ndarray) -> float:
+    """How long a per-frame condition held [s]: the frames at times ``t_s`` [s] (N,) where
+    both ``state`` (N,) bool (e.g. tracking lost) and ``mask`` (N,) hold, times the
+    record's median frame period; NaN with fewer than two frames (no period). The
+    report's, the experiments' and the faults' "tracking lost" figures."""
+    period = float(np.median(np.diff(t_s))) if len(t_s) > 1 else float("nan")
+    return float(np.sum(mask & state) * period)
+
+
+def largest_step_m(pos_m: np.ndarray) -> float:
+    """The largest distance [m] between consecutive positions of ``pos_m`` (N, 3) [m] (a
+    jump of an estimate, e.g. when vision returns after a reset); NaN with fewer than two."""
+    if len(pos_m) < 2:
+        return float("nan")
+    return float(np.max(np.linalg.norm(np.diff(pos_m, axis=0), axis=1)))

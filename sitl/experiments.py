@@ -45,6 +45,9 @@ from typing import Any
 
 import numpy as np
 
+from gcs_cli.metrics import scale_convergence, scale_rms_error_pct, time_in_s, window_mask
+from wire.vio import VS_QUAL_CODES
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = {
     "indoor": "scenarios/hover_indoor.json",
@@ -72,7 +75,7 @@ QUICK_RECOVERY_S = 7.0
 MAV_CMD_NAV_LAND = 21
 COMPARISON_LAND_TIMEOUT_S = 15.0  # the scenarios' default is 30 s
 MAX_LOST_FRACTION = 0.1  # tracking lost longer than this share of the hover: not counted
-SCALE_BAND = 0.05  # Fig. 7's own convergence band (the report's converged_after_s uses 2 %)
+FIG7_SCALE_BAND = 0.05  # Fig. 7's own convergence band (the report's converged_after_s uses 2 %)
 SCALE_CONVERGED_WITHIN_S = 2.0  # Table I's bar: within 2 % this soon after the map [s]
 
 Runner = Callable[["RunSpec", Path], "RunResult"]
@@ -344,46 +347,38 @@ def read_truth(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def scale_track(rec: dict[str, np.ndarray], lam_true: float, hover_end_s: float,
-                band: float = SCALE_BAND) -> dict[str, float]:
-    """From a record: the scale's RMS relative error over the frames with a scale after
-    the map was made [%], and the time from the map (the first tracking frame) after which
-    the error stays within ``band`` until ``hover_end_s`` [s] (NaN if it never does)."""
+                band: float = FIG7_SCALE_BAND) -> dict[str, float]:
+    """From a record: the scale's RMS relative error [%] from the map (the first tracking
+    frame) to ``hover_end_s`` [s] (:func:`gcs_cli.metrics.scale_rms_error_pct`), and the
+    time from the map after which the error stays within ``band`` until ``hover_end_s``
+    [s] (:func:`gcs_cli.metrics.scale_convergence` with ``band``; NaN if it never does).
+    ``lam_true``: the report's true scale [map units / m]; NaN figures without a map or a
+    positive true scale."""
     t = rec["time_usec"] * 1e-6
     tracking = rec["vs_state"] == 2
     if not tracking.any() or not (lam_true > 0):
         return {"rms_error_pct": math.nan, "within_band_after_s": math.nan}
     t_map = float(t[tracking][0])
-    win = (t >= t_map) & (t < hover_end_s) & np.isfinite(rec["scale"])
-    rel = np.abs(rec["scale"] / lam_true - 1.0)
-    rms = 100.0 * float(np.sqrt(np.mean(rel[win] ** 2))) if win.any() else math.nan
-    idx = np.flatnonzero(win)
-    bad = idx[rel[idx] >= band]
-    if not idx.size:
-        after = math.nan
-    elif not bad.size:
-        after = float(t[idx[0]] - t_map)
-    elif bad[-1] == idx[-1]:
-        after = math.nan
-    else:
-        after = float(t[idx[np.searchsorted(idx, bad[-1]) + 1]] - t_map)
-    return {"rms_error_pct": rms, "within_band_after_s": after}
+    after, _ = scale_convergence(t, rec["scale"], lam_true, t_map, hover_end_s, band=band)
+    return {"rms_error_pct": scale_rms_error_pct(rec["scale"], lam_true,
+                                                 window_mask(t, t_map, hover_end_s)),
+            "within_band_after_s": after}
 
 
 def run_extras(out: Path, report: dict[str, Any]) -> dict[str, Any]:
     """Figures the report does not carry, from the run's records: the scale's RMS error
     and 5 % convergence time (:func:`scale_track`), and how long tracking was lost inside
-    the hover phase [s]."""
+    the hover phase [s] (:func:`gcs_cli.metrics.time_in_s`; the report's ``vslam.lost_s``
+    counts from the map instead)."""
     rec = read_record(out / "companion.npz")
     lam = float((report.get("scale") or {}).get("true", math.nan))
-    end = float((report.get("hover_phase_s") or [math.nan, math.nan])[1])
+    h0, end = (float(x) for x in (report.get("hover_phase_s") or [math.nan, math.nan]))
     if rec is None:
         return {}
     t = rec["time_usec"] * 1e-6
-    h0 = float((report.get("hover_phase_s") or [math.nan, math.nan])[0])
-    hov = (t >= h0) & (t < end)
-    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     return {"scale": scale_track(rec, lam, end),
-            "lost_in_hover_s": float(np.sum(hov & (rec["vs_qual"] == 2)) * period)}
+            "lost_in_hover_s": time_in_s(t, rec["vs_qual"] == VS_QUAL_CODES["lost"],
+                                         window_mask(t, h0, end))}
 
 
 def run_all(specs: Sequence[RunSpec], runs_dir: Path, jobs: int = 2,

@@ -48,6 +48,14 @@ from typing import Any
 
 import numpy as np
 
+from gcs_cli.metrics import (
+    at_or_after,
+    largest_step_m,
+    last_in,
+    scale_error_pct,
+    time_in_s,
+    true_scale,
+)
 from sim.airframe import autopilot_params, load_airframe
 from sim.scenario import Scenario, load_scenario
 from sitl.launcher import (
@@ -67,7 +75,7 @@ from sitl.report import build_report
 from wire.config import ConfigError
 from wire.mav import mavlink
 from wire.px4_modes import AutoSubMode, MainMode, mode_name
-from wire.vio import MAV_CMD_VSLAM_INIT, MAV_CMD_VSLAM_RESET, MAV_COMP_ID_VIO
+from wire.vio import MAV_CMD_VSLAM_INIT, MAV_CMD_VSLAM_RESET, MAV_COMP_ID_VIO, VS_QUAL_CODES
 
 PX4_OFFBOARD = MainMode.OFFBOARD
 PX4_AUTO, PX4_AUTO_RTL, PX4_AUTO_LAND = MainMode.AUTO, AutoSubMode.RTL, AutoSubMode.LAND
@@ -699,10 +707,22 @@ def _offset_spread(f: Flight, t0: float, t1: float) -> float:
 
 
 def _position_jump(f: Flight, t0: float, t1: float) -> float:
-    """Largest step [m] between consecutive LOCAL_POSITION_NED samples in [t0, t1)."""
+    """Largest step [m] between consecutive LOCAL_POSITION_NED samples in [t0, t1)
+    (:func:`gcs_cli.metrics.largest_step_m`, the report's ``vslam_reset.position_jump_m``)."""
     m = (f.lpos_t >= t0) & (f.lpos_t < t1)
-    p = f.lpos[m]
-    return float(np.max(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else math.nan
+    return largest_step_m(f.lpos[m])
+
+
+def new_map_scale_error_pct(f: Flight, rec: dict[str, np.ndarray], mask: np.ndarray) -> float:
+    """The scale error [%] of a companion record ``rec`` (e.g. the restarted companion's
+    new map) over the frames ``mask``, as the report defines it (:mod:`gcs_cli.metrics`):
+    each frame against the truth sample at or after its exposure time, the true scale the
+    median of ``h_v`` over the true height, the estimate the last finite scale in ``mask``."""
+    t = rec["time_usec"] * 1e-6
+    h_true = -at_or_after(f.t, f.pos, t)[:, 2]
+    lam = true_scale(rec["h_v"], h_true, mask)
+    est = last_in(rec["scale"], mask & np.isfinite(rec["scale"]))
+    return scale_error_pct(est, lam)
 
 
 def _base_doc(name: str, hover_s: float, settle_s: float = 8.0, **kw: Any) -> dict[str, Any]:
@@ -898,11 +918,8 @@ def case_companion_restart(short: bool) -> FaultCase:
             r2 = f.records[1]
             ok = (r2["vs_state"] == 2) & (r2["time_usec"] * 1e-6 > back + 2.0)
             if ok.any():
-                sc_true = np.nanmedian(r2["h_v"][ok] / -f.truth_at(r2["time_usec"][ok] * 1e-6)
-                                       [:, 2])
-                est = float(r2["scale"][ok][-1])
                 c.append(at_most("new map's scale error at the end [%]",
-                                 100 * abs(est / sc_true - 1.0), 5.0))
+                                 new_map_scale_error_pct(f, r2, ok), 5.0))
         c.append(holds("flight went on to the planned landing",
                        f.report.get("stop_reason", "").endswith("landed and disarmed")))
         return c
@@ -1381,7 +1398,7 @@ def run_soak(out: Path, duration_s: float = 1800.0, settle_min: float = 5.0) -> 
                                 "reported", True))
             checks.append(at_most("map points after the first minutes over their max before",
                                   float(np.max(pts[late]) / max(1.0, np.max(pts[early]))), 1.2))
-        lost = float(np.sum((tr >= f.sc.hover_start_s) & (rec["vs_qual"] >= 2)) * 0.1)
+        lost = time_in_s(tr, rec["vs_qual"] == VS_QUAL_CODES["lost"], tr >= f.sc.hover_start_s)
         checks.append(Check("tracking lost [s of flight]", lost, "reported", True))
     reached = [s for _, s, comp in f.reached if comp == MAV_COMP_ID_VIO]
     # a 1.5 m leg at 0.5 m/s and a 1 s hold: a waypoint every ~5 s while the mission flies

@@ -30,15 +30,18 @@ from gcs_cli.metrics import (
     disturbance_response,
     frame_registration_m,
     hover_rms_m,
+    largest_step_m,
     last_in,
     pressure_bias_true_m,
     scale_convergence,
     scale_error_pct,
+    time_in_s,
     true_scale,
     window_mask,
 )
 from sim.scenario import FAULT_KINDS, FORCE_KINDS, Scenario
 from wire.mav import mavlink
+from wire.vio import VS_QUAL_CODES
 
 TILT_CRASH_RAD = math.radians(60.0)
 
@@ -278,7 +281,6 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     vpe = np.column_stack([col("vpe_x"), col("vpe_y"), col("vpe_z")])
     offset = frame_registration_m(p_true, vpe, hover & sent)
     after = t >= t_map if math.isfinite(t_map) else np.zeros(len(t), bool)
-    period = float(np.median(np.diff(t))) if len(t) > 1 else float("nan")
     qual = col("vs_qual")
     span = float(t[after][-1] - t[after][0]) if after.sum() > 1 else float("nan")
     return CameraReport(
@@ -289,7 +291,7 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
                                          error_m=abs(b_est - b_true)),
         vslam=VslamReport(
             rate_hz=float(after.sum() / span) if span > 0 else float("nan"),
-            lost_s=float(np.sum(after & (qual == 2)) * period),
+            lost_s=time_in_s(t, qual == VS_QUAL_CODES["lost"], after),
             keyframes_max=int(np.max(col("keyframes"))), vision_sent=int(sent.sum()),
             frames=len(t), track_ms_median=1e3 * float(np.median(col("track_s"))),
             track_ms_p99=1e3 * float(np.percentile(col("track_s"), 99))),
@@ -335,7 +337,6 @@ def reset_metrics(reset_at_s: float, tlog: Path, t_truth_s: np.ndarray,
     when the vision came back."""
     t, p = read_local_positions(tlog)
     m = (t >= reset_at_s - 0.5) & (t <= reset_at_s + window_s)
-    steps = np.linalg.norm(np.diff(p[m], axis=0), axis=1) if m.sum() > 1 else np.zeros(0)
     i0 = int(np.searchsorted(t_truth_s, reset_at_s))
     mt = (t_truth_s >= reset_at_s) & (t_truth_s <= reset_at_s + window_s)
     exc = (np.linalg.norm(pos_truth_ned_m[mt] - pos_truth_ned_m[min(i0, len(t_truth_s) - 1)],
@@ -351,7 +352,7 @@ def reset_metrics(reset_at_s: float, tlog: Path, t_truth_s: np.ndarray,
         if len(after):
             back = float(tc[after[0]] - reset_at_s)
     return ResetReport(at_s=reset_at_s,
-                       position_jump_m=float(steps.max()) if steps.size else float("nan"),
+                       position_jump_m=largest_step_m(p[m]),
                        truth_excursion_m=float(exc.max()) if exc.size else float("nan"),
                        vision_back_after_s=back)
 
