@@ -1,4 +1,5 @@
-"""The airframe: a frozen, typed view of ``airframes/*.json``.
+"""The airframe: a frozen, typed view of ``airframes/*.json``, and where the world's data
+files are found (:func:`resolve_data_file`).
 
 Units are in every field name. Positions are in the body FRD frame relative to the
 centre of gravity. Rotor thrust is ``k_t * omega**2`` along body -z, reaction torque is
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -164,9 +166,48 @@ def airframe_from_dict(data: dict[str, Any], source: str = "<airframe>") -> Airf
     )
 
 
+#: The data directories of the repository that a wheel ships inside ``sim`` (package data:
+#: ``sim/airframes/*.json``, ``sim/scenarios/*.json``; see pyproject.toml).
+PACKAGED_DATA_DIRS = ("airframes", "scenarios")
+
+
+def packaged_data_file(ref: str | Path) -> Path | None:
+    """The installed copy of a repository data file named ``ref`` relative to the
+    repository (``airframes/pelican.json``, ``scenarios/hover_indoor.json``), read with
+    :mod:`importlib.resources`; None when ``ref`` is not in a packaged directory or the
+    installation does not hold it (a source checkout keeps them at the top level)."""
+    parts = Path(ref).parts
+    if Path(ref).is_absolute() or len(parts) < 2 or parts[0] not in PACKAGED_DATA_DIRS:
+        return None
+    f = resources.files("sim").joinpath(*parts)
+    return Path(str(f)) if f.is_file() else None
+
+
+def resolve_data_file(ref: str | Path, base_dir: str | Path | None = None) -> Path:
+    """Where the data file ``ref`` (a path as a scenario or a command line gives it) is.
+
+    An absolute ``ref`` is itself. A relative one is looked for, in order: against
+    ``base_dir`` (the directory of the file that names it, e.g. the scenario's), against
+    the working directory (repository-relative paths from the repository root, as the
+    README's commands and the tests give them), then among the packaged data
+    (:func:`packaged_data_file`), so that an installed wheel finds
+    ``airframes/pelican.json`` from any directory. When none holds it, ``ref`` itself is
+    returned (relative to the working directory), so that reading it fails naming it.
+    """
+    p = Path(ref)
+    if p.is_absolute():
+        return p
+    if base_dir is not None and (Path(base_dir) / p).is_file():
+        return Path(base_dir) / p
+    if p.is_file():
+        return p
+    return packaged_data_file(p) or p
+
+
 def load_airframe(path: str | Path) -> Airframe:
-    """Load and validate an airframe JSON file; raises ``ConfigError`` naming the field."""
-    return airframe_from_dict(load_validated(path, "airframe"), str(path))
+    """Load and validate an airframe JSON file (found by :func:`resolve_data_file`);
+    raises ``ConfigError`` naming the field."""
+    return airframe_from_dict(load_validated(resolve_data_file(path), "airframe"), str(path))
 
 
 def autopilot_params(af: Airframe) -> dict[str, float]:

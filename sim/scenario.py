@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sim.airframe import resolve_data_file
 from sim.plant import GeoOrigin, WindConfig
 from wire.config import ConfigError, load_validated
 
@@ -166,5 +167,18 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<scenario>") -> Scen
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Load and validate a scenario JSON file; raises ``ConfigError`` naming the field."""
-    return scenario_from_dict(load_validated(path, "scenario"), str(path))
+    """Load and validate a scenario JSON file; raises ``ConfigError`` naming the field.
+
+    ``path`` is found by :func:`sim.airframe.resolve_data_file` (so ``scenarios/<name>.json``
+    is the packaged copy when the working directory does not hold one). The scenario's
+    ``airframe``, when it names a file next to the scenario (relative to the scenario's
+    directory), becomes that file's path; otherwise it stays as written and
+    :func:`sim.airframe.load_airframe` finds it (the working directory, then the packaged
+    ``airframes/``).
+    """
+    found = resolve_data_file(path)
+    data = load_validated(found, "scenario")
+    ref = data.get("airframe")
+    if isinstance(ref, str) and not Path(ref).is_absolute() and (found.parent / ref).is_file():
+        data = {**data, "airframe": str((found.parent / ref).resolve())}
+    return scenario_from_dict(data, str(path))

@@ -46,8 +46,12 @@ from typing import Any
 import numpy as np
 
 from gcs_cli.metrics import scale_convergence, scale_rms_error_pct, time_in_s, window_mask
+from sim.airframe import resolve_data_file
 from wire.vio import VS_QUAL_CODES
 
+# The source checkout, when this runs from one: commands in results.md are shown relative to
+# it and the commit is read from it. No data is read through it: the scenarios are found by
+# sim.airframe.resolve_data_file (the working directory, then the packaged copies).
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = {
     "indoor": "scenarios/hover_indoor.json",
@@ -147,10 +151,17 @@ def _load_json(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())  # type: ignore[no-any-return]
 
 
+def scenario_ref(ref: str) -> str:
+    """The scenario file ``ref`` names (``scenarios/hover_indoor.json``) as the flights are
+    given it: ``ref`` itself when the working directory holds it (the repository root),
+    else the path :func:`sim.airframe.resolve_data_file` finds (the packaged copy)."""
+    return ref if Path(ref).is_file() else str(resolve_data_file(ref))
+
+
 def _write_scenario(base: str, out: Path, name: str, **changes: Any) -> str:
     """A copy of scenario ``base`` (repo-relative or absolute) with ``changes``, as
     ``out/<name>.json``."""
-    d = _load_json(REPO / base)
+    d = _load_json(resolve_data_file(base))
     d.update(changes)
     d["name"] = name
     d["description"] = (d.get("description", "") + f" [sitl experiments: {name}]").strip()
@@ -162,7 +173,7 @@ def _write_scenario(base: str, out: Path, name: str, **changes: Any) -> str:
 
 def _quick_disturbance(base: str, out: Path, name: str) -> str:
     """The scenario's first force disturbance only, early in a short hover (``--quick``)."""
-    d = _load_json(REPO / base)
+    d = _load_json(resolve_data_file(base))
     ev = dict(d["timeline"][0])
     ev["t_s"] = QUICK_EVENT_AT_S
     return _write_scenario(base, out, name, timeline=[ev],
@@ -182,7 +193,8 @@ def plan(out: Path, seeds: int = 3, quick: bool = False,
     hover: dict[str, str] = {}
     for env in ("indoor", "outdoor"):
         hover[env] = (_write_scenario(SCENARIOS[env], sc_dir, f"quick_hover_{env}",
-                                      hover_s=QUICK_HOVER_S) if quick else SCENARIOS[env])
+                                      hover_s=QUICK_HOVER_S) if quick
+                      else scenario_ref(SCENARIOS[env]))
     # the comparison rows fly the same hovers; their landings (not measured) get a shorter
     # window, since a naive system may never land and the sim would run on to the limit
     cmp_hover = {env: _write_scenario(hover[env], sc_dir, f"cmp_hover_{env}",
@@ -215,7 +227,7 @@ def plan(out: Path, seeds: int = 3, quick: bool = False,
     if "fig10" in groups:
         for name in ("push_y", "pull_hold", "push_z"):
             sc = (_quick_disturbance(SCENARIOS[name], sc_dir, f"quick_{name}") if quick
-                  else SCENARIOS[name])
+                  else scenario_ref(SCENARIOS[name]))
             runs.append(RunSpec(f"fig10-{name}-s1", "fig10", name, sc, 1))
     return runs
 
@@ -279,7 +291,7 @@ def fly(spec: RunSpec, runs_dir: Path, timeout_s: float = RUN_TIMEOUT_S) -> RunR
     t0 = time.monotonic()
     timed_out = False
     with open(out / "sitl.stdout", "wb") as so, open(out / "sitl.stderr", "wb") as se:
-        proc = subprocess.Popen(argv, cwd=REPO, stdout=so, stderr=se)
+        proc = subprocess.Popen(argv, stdout=so, stderr=se)  # in our working directory
         try:
             rc: int | None = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -1172,4 +1184,4 @@ def run_experiments(args: argparse.Namespace, runner: Runner | None = None) -> i
 
 __all__ = ["PAPER_TABLE1", "RunResult", "RunSpec", "add_experiments_parser", "classify",
            "compare", "hover_rows", "plan", "reference_step", "results_markdown",
-           "run_all", "run_experiments", "scale_track", "stats", "summarise"]
+           "run_all", "run_experiments", "scenario_ref", "scale_track", "stats", "summarise"]
