@@ -120,11 +120,6 @@ class AttitudeEstimator:
         self._tilt_err_rad = 0.0
         self._heading_err_rad = 0.0
         self._mag_dt_s = 0.0
-        self.aligning = False  # set by the caller while the vehicle is disarmed on the ground
-        # Cleared by the caller in flight without a kinematic acceleration reference (no
-        # position): a multirotor's accelerometer then reads rotor and body drag as tilt,
-        # which feeds a drift back into the attitude, so the gyros carry it alone.
-        self.use_accel = True
 
     # -- outputs ---------------------------------------------------------------------------
     @property
@@ -198,6 +193,8 @@ class AttitudeEstimator:
         mag_frd_gauss: Vec3 | None = None,
         *,
         acc_ned_mps2: Vec3 | None = None,
+        aligning: bool = False,
+        use_accel: bool = True,
     ) -> None:
         """Fuse one IMU sample.
 
@@ -211,6 +208,11 @@ class AttitudeEstimator:
             accelerations do not tilt the estimate. ``None``: assume ``a = 0``. Do not
             pass the position controller's own command (that closes a loop on the
             estimate itself).
+        aligning: the vehicle is disarmed on the ground: the fast alignment gains, and the
+            gyro bias averaged while at rest.
+        use_accel: False in flight without a kinematic acceleration reference (no
+            position): a multirotor's accelerometer then reads rotor and body drag as
+            tilt, which feeds a drift back into the attitude, so the gyros carry it alone.
         """
         p = self.params
         gx, gy, gz = gyro_frd_rad_s
@@ -243,7 +245,7 @@ class AttitudeEstimator:
         dz = 1.0 - 2.0 * (qx * qx + qy * qy)
         ex = ey = ez = 0.0
         tilt_err = 0.0
-        if w_acc > 0.0 and self.use_accel:
+        if w_acc > 0.0 and use_accel:
             inv = -1.0 / an  # measured reference axis: -f/|f|
             mx, my, mz = ax * inv, ay * inv, az * inv
             if acc_ned_mps2 is None:
@@ -260,7 +262,7 @@ class AttitudeEstimator:
             ex *= w_acc
             ey *= w_acc
             ez *= w_acc
-        align = self.aligning or not self._converged
+        align = aligning or not self._converged
         kp = max(p.kp, p.kp_align) if align else p.kp
         cx, cy, cz = kp * ex, kp * ey, kp * ez
         heading_err = 0.0
@@ -287,7 +289,7 @@ class AttitudeEstimator:
         # gyro bias integral (frozen during fast rotation), clamped
         rx, ry, rz = gx - self._bx, gy - self._by, gz - self._bz
         lim = p.bias_learn_max_rate_rad_s
-        if self.aligning and rx * rx + ry * ry + rz * rz < lim * lim:
+        if aligning and rx * rx + ry * ry + rz * rz < lim * lim:
             # disarmed on the ground, at rest: the gyros read their bias, so average it
             # (much faster and more exact than the Mahony integral, which also sees the
             # accelerometer's bias as tilt)
@@ -340,3 +342,47 @@ class AttitudeEstimator:
                     self._converged = True
             else:
                 self._good_time_s = 0.0
+
+
+class KinematicAcceleration:
+    """The vehicle's kinematic acceleration for the estimator's tilt reference (PX4's
+    ATT_ACC_COMP): the derivative of a velocity from a source independent of the attitude
+    (the observer's vision-anchored one), through a first-order high-pass of time constant
+    ``tau_s`` [s]: ``a = (v - v_lp) / tau`` with ``v_lp`` the low-passed velocity. At the
+    estimator's slow correction rates it follows the vision, not the attitude.
+
+    ``tau_s <= 0`` turns it off (no reference: :attr:`acc_ned_mps2` is None).
+    """
+
+    def __init__(self, tau_s: float) -> None:
+        self.tau_s = tau_s
+        self._v_lp: list[float] = [0.0, 0.0, 0.0]
+        self._acc: Vec3 | None = None
+
+    def set_params(self, tau_s: float) -> None:
+        """Change the time constant [s] in flight (state kept)."""
+        self.tau_s = tau_s
+
+    @property
+    def acc_ned_mps2(self) -> Vec3 | None:
+        """The last acceleration [m/s^2, NED], or None while there is none to give."""
+        return self._acc
+
+    def update(self, dt_s: float, vel_ned_mps: Vec3, fresh: bool) -> Vec3 | None:
+        """One step [s] with the velocity [m/s, NED]; ``fresh``: the velocity is anchored
+        by a fresh measurement and the vehicle is armed. Without it (or with ``tau_s <=
+        0``) the filter follows the velocity and gives no acceleration (None)."""
+        tau = self.tau_s
+        if tau > 0.0 and fresh:
+            v = vel_ned_mps
+            lp = self._v_lp
+            k = dt_s / tau
+            inv = 1.0 / tau
+            lp[0] += k * (v[0] - lp[0])
+            lp[1] += k * (v[1] - lp[1])
+            lp[2] += k * (v[2] - lp[2])
+            self._acc = ((v[0] - lp[0]) * inv, (v[1] - lp[1]) * inv, (v[2] - lp[2]) * inv)
+        else:
+            self._v_lp = list(vel_ned_mps)
+            self._acc = None
+        return self._acc

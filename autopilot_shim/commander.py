@@ -65,6 +65,7 @@ class EstimateStatus:
     vel_ned_mps: Vec3
     yaw_rad: float
     height_ok: bool = False  # a height estimate (baro or vision) without x/y
+    time_usec: int = 0  # the time of the estimate [us]: the commander's clock
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,6 @@ class Commander:
         self._landed_for_s = 0.0
         self._touchdown_s = 0.0
         self._ground_z_m = 0.0
-        self.time_usec = 0  # set by the flight core every tick
         self.offboard_sp: OffboardSetpoint | None = None
         self.attitude_sp: AttitudeTarget | None = None  # newer than offboard_sp: in use
         self._sp_times: list[int] = []
@@ -162,21 +162,36 @@ class Commander:
         self.manual_xy: tuple[float, float] = (0.0, 0.0)  # sticks: forward, right [-1, 1]
         self._manual_usec = -1
 
-    def manual_input(self, forward: float, right: float) -> None:
-        """MANUAL_CONTROL sticks (pitch forward, roll right) in [-1, 1]. They fly the axes
-        that the mode leaves free (ALTCTL; OFFBOARD with height-only setpoints), as a
-        safety pilot would, for ``MANUAL_TIMEOUT_S`` after each message."""
+    def set_params(self, params: CommanderParams) -> None:
+        """Change the parameters in flight (state kept)."""
+        self.p = params
+
+    def manual_input(self, forward: float, right: float, now_usec: int) -> None:
+        """MANUAL_CONTROL sticks (pitch forward, roll right) in [-1, 1], received at
+        ``now_usec`` [us]. They fly the axes that the mode leaves free (ALTCTL; OFFBOARD
+        with height-only setpoints), as a safety pilot would, for ``MANUAL_TIMEOUT_S``
+        after each message."""
         f = forward if math.isfinite(forward) else 0.0
         r = right if math.isfinite(right) else 0.0
         self.manual_xy = (max(-1.0, min(1.0, f)), max(-1.0, min(1.0, r)))
-        self._manual_usec = self.time_usec
+        self._manual_usec = now_usec
 
-    @property
-    def manual_fresh(self) -> bool:
-        """True while stick input is fresh (the flight core applies it only while x/y is
-        not controlled: ALTCTL, height-only setpoints, or no position estimate)."""
+    def manual_fresh(self, now_usec: int) -> bool:
+        """True while stick input is fresh at ``now_usec`` [us] (it is applied only while
+        x/y is not controlled: ALTCTL, height-only setpoints, or no position estimate)."""
         return (self._manual_usec >= 0
-                and self.time_usec - self._manual_usec <= MANUAL_TIMEOUT_S * 1e6)
+                and now_usec - self._manual_usec <= MANUAL_TIMEOUT_S * 1e6)
+
+    def manual_acceleration_ned(self, now_usec: int, yaw_rad: float) -> tuple[float, float]:
+        """The sticks as ALTCTL flies them: a horizontal acceleration [m/s^2, north, east]
+        in the heading frame of ``yaw_rad`` [rad], full stick = MPC_ACC_HOR_MAX; (0, 0)
+        when the sticks are not fresh at ``now_usec`` [us]."""
+        if not self.manual_fresh(now_usec):
+            return 0.0, 0.0
+        fwd, right = self.manual_xy
+        a_max = self.p.xy_acc_max_mps2
+        c, sn = math.cos(yaw_rad), math.sin(yaw_rad)
+        return a_max * (c * fwd - sn * right), a_max * (sn * fwd + c * right)
 
     @property
     def xy_free(self) -> bool:
@@ -221,21 +236,21 @@ class Commander:
         if len(self._sp_times) > 10:
             del self._sp_times[0]
 
-    def offboard_streaming(self) -> bool:
-        """PX4's rule: OFFBOARD needs a setpoint newer than COM_OF_LOSS_T (MAVSDK sends one,
-        then switches, then streams)."""
+    def offboard_streaming(self, now_usec: int) -> bool:
+        """PX4's rule: OFFBOARD needs a setpoint newer than COM_OF_LOSS_T at ``now_usec``
+        [us] (MAVSDK sends one, then switches, then streams)."""
         if not self._sp_times:
             return False
-        return self.time_usec - self._sp_times[-1] <= self.p.offboard_loss_s * 1e6
+        return now_usec - self._sp_times[-1] <= self.p.offboard_loss_s * 1e6
 
     def set_mode(self, main: int, sub: int, est: EstimateStatus) -> Outcome:
-        """MAV_CMD_DO_SET_MODE with PX4 main and sub modes."""
+        """MAV_CMD_DO_SET_MODE with PX4 main and sub modes (at the time of ``est``)."""
         try:
             mm = MainMode(main)
         except ValueError:
             return Outcome(Result.DENIED, f"Mode {main} unknown")
         if mm == MainMode.OFFBOARD:
-            if not self.offboard_streaming():
+            if not self.offboard_streaming(est.time_usec):
                 return Outcome(Result.DENIED, "Offboard denied: no setpoint stream")
             height_only = self.offboard_sp is not None and self.offboard_sp.height_only
             if not est.position_ok and not (height_only and est.height_ok):
@@ -485,7 +500,7 @@ class Commander:
         sp = self.offboard_sp
         att = self.attitude_sp
         last = max(sp.time_usec if sp else -1, att.time_usec if att else -1)
-        if last < 0 or self.time_usec - last > self.p.offboard_loss_s * 1e6:
+        if last < 0 or est.time_usec - last > self.p.offboard_loss_s * 1e6:
             self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
             self.pos_cmd_ned_m = tuple(  # type: ignore[assignment]
                 est.pos_ned_m[i] if math.isnan(self.pos_cmd_ned_m[i]) else self.pos_cmd_ned_m[i]
@@ -583,7 +598,10 @@ class Commander:
 
     # -- time ------------------------------------------------------------------------
     def update(self, dt_s: float, est: EstimateStatus, ref_pos_ned_m: Vec3) -> None:
-        """Advance take-off completion, the landing descent, land detection, auto-disarm."""
+        """Advance [s] to the time of ``est``: the offboard stream and its loss, take-off
+        completion, the mission, the landing descent, land detection, auto-disarm.
+        ``ref_pos_ned_m``: the reference model's position [m, NED] (the landing descent
+        leads it)."""
         if not self.armed:
             return
         if self.main_mode == MainMode.OFFBOARD and not self.landed:

@@ -422,7 +422,8 @@ class ShimDaemon:
                 self.core.commander.attitude_input(at)
         elif mid == mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL:
             if m.target in (0, self.sysid):  # sticks of a safety pilot, see Commander
-                self.core.commander.manual_input(m.x / 1000.0, m.y / 1000.0)
+                self.core.commander.manual_input(m.x / 1000.0, m.y / 1000.0,
+                                                 self.core.time_usec)
         elif mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
             sp = offboard_setpoint(m, self.time_usec, self.core)
             if sp is None:

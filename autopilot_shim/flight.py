@@ -18,7 +18,11 @@ import math
 from dataclasses import dataclass, replace
 
 from autopilot_shim.attitude_control import AttitudeController, AttitudeControlParams
-from autopilot_shim.attitude_estimator import AttitudeEstimator, MahonyParams
+from autopilot_shim.attitude_estimator import (
+    AttitudeEstimator,
+    KinematicAcceleration,
+    MahonyParams,
+)
 from autopilot_shim.commander import Commander, CommanderParams, EstimateStatus
 from autopilot_shim.imu_integrator import ImuIntegrator
 from autopilot_shim.mixer import Mixer, Rotor
@@ -178,12 +182,8 @@ class FlightCore:
         # every IMU sample integrated, for the telemetry's interval means (anti-aliasing)
         self.imu_integrator = ImuIntegrator()
         self._was_active = False
-        # Kinematic acceleration for the attitude estimator's tilt reference: the derivative
-        # of the observer's vision-anchored velocity, low-passed (ATT_ACC_COMP_T). At the
-        # estimator's slow correction rates it follows the vision, not the attitude.
-        self._acc_tau_s = params["ATT_ACC_COMP_T"]
-        self._v_lp: list[float] = [0.0, 0.0, 0.0]
-        self.acc_kin_ned_mps2: Vec3 | None = None
+        # Kinematic acceleration for the attitude estimator's tilt reference (ATT_ACC_COMP_T)
+        self.acc_comp = KinematicAcceleration(params["ATT_ACC_COMP_T"])
 
     def apply_params(self) -> None:
         """Push the current parameter values into the running cores (state kept): the
@@ -201,8 +201,8 @@ class FlightCore:
         mixer = mixer_from_params(p)
         if len(mixer.rotors) == self.n_motors:
             self.mixer = mixer
-        self.commander.p = commander_params(p)
-        self._acc_tau_s = p["ATT_ACC_COMP_T"]
+        self.commander.set_params(commander_params(p))
+        self.acc_comp.set_params(p["ATT_ACC_COMP_T"])
 
     @property
     def vision_ok(self) -> bool:
@@ -243,6 +243,7 @@ class FlightCore:
             vel_ned_mps=v,
             yaw_rad=quat_yaw(self.att.q_wxyz),
             height_ok=self.vision_ok or self.hgt.valid,
+            time_usec=self.time_usec,
         )
 
     def position_input(self, capture_time_usec: int, pos_ned_m: Vec3, reset_counter: int
@@ -281,24 +282,15 @@ class FlightCore:
         if not (0.0 < dt < 0.1):
             dt = 0.001
         self.time_usec = s.time_usec
-        self.commander.time_usec = s.time_usec
         self.last_sensor = s
         self.imu_integrator.update(dt, s.time_usec, s.accel_frd_mps2, s.gyro_frd_rad_s)
-        hgt = self.hgt
         if s.baro_new:
             self.pressure_alt_m = s.pressure_alt_m
-            if self.commander.landed and not self.commander.controller_active:
-                # on the ground: the height reference follows the barometer's drift
-                if math.isfinite(hgt.ground_alt_m):
-                    hgt.ground_alt_m += 0.02 * (s.pressure_alt_m - hgt.ground_alt_m)
-                else:
-                    hgt.set_ground(s.pressure_alt_m)
-            hgt.add_pressure_alt(s.pressure_alt_m)
+        cmd = self.commander
         att = self.att
-        att.aligning = not self.commander.armed
-        att.use_accel = not (self.commander.controller_active and not self.xy_ok)
         att.update(dt, s.gyro_frd_rad_s, s.accel_frd_mps2, s.mag_frd_gauss if s.mag_new else None,
-                   acc_ned_mps2=self.acc_kin_ned_mps2)
+                   acc_ned_mps2=self.acc_comp.acc_ned_mps2, aligning=not cmd.armed,
+                   use_accel=not (cmd.controller_active and not self.xy_ok))
         q = att.q_wxyz
         # Eq. 1: specific force rotated into the world frame plus gravity.
         f = rotate_body_to_world(q, s.accel_frd_mps2)
@@ -306,23 +298,13 @@ class FlightCore:
         self.accel_ned_mps2 = a_w
         obs = self.obs
         obs.predict(dt, s.time_usec, a_w)
-        hgt.predict(dt, a_w[2])
-        if obs.valid and not obs.coasting and hgt.valid:
-            hgt.offset_m = obs.pos_ned_m[2] - hgt.baro_z_ned_m
-        if self._acc_tau_s > 0.0 and obs.valid and not obs.coasting and self.commander.armed:
-            v = obs.vel_ned_mps
-            lp = self._v_lp
-            k = dt / self._acc_tau_s
-            inv = 1.0 / self._acc_tau_s
-            lp[0] += k * (v[0] - lp[0])
-            lp[1] += k * (v[1] - lp[1])
-            lp[2] += k * (v[2] - lp[2])
-            self.acc_kin_ned_mps2 = ((v[0] - lp[0]) * inv, (v[1] - lp[1]) * inv,
-                                     (v[2] - lp[2]) * inv)
-        else:
-            self._v_lp = list(obs.vel_ned_mps)
-            self.acc_kin_ned_mps2 = None
-        cmd = self.commander
+        fresh = obs.valid and not obs.coasting
+        # on the ground the height reference follows the barometer's drift; with fresh
+        # vision the baro height carries the vision height's offset
+        self.hgt.update(dt, a_w[2], s.pressure_alt_m if s.baro_new else None,
+                        cmd.landed and not cmd.controller_active,
+                        obs.pos_ned_m[2] if fresh else None)
+        self.acc_comp.update(dt, obs.vel_ned_mps, fresh and cmd.armed)
         active = cmd.armed and cmd.controller_active
         pos, vel = self.estimate()
         if active and not self._was_active:
@@ -348,15 +330,8 @@ class FlightCore:
             self.apply_speed_limits()
             ref = self.ref.update(dt, cmd.pos_cmd_ned_m)
             if xy_free:
-                ax = ay = 0.0
-                if cmd.manual_fresh:
-                    # sticks: a horizontal acceleration in the heading frame (as ALTCTL)
-                    fwd, right = cmd.manual_xy
-                    a_max = self.params["MPC_ACC_HOR_MAX"]
-                    yaw = quat_yaw(self.att.q_wxyz)
-                    c, sn = math.cos(yaw), math.sin(yaw)
-                    ax = a_max * (c * fwd - sn * right)
-                    ay = a_max * (sn * fwd + c * right)
+                # sticks: a horizontal acceleration in the heading frame (as ALTCTL)
+                ax, ay = cmd.manual_acceleration_ned(self.time_usec, quat_yaw(att.q_wxyz))
                 ref = RefState((pos[0], pos[1], ref.pos_ned_m[2]),
                                (vel[0], vel[1], ref.vel_ned_mps[2]),
                                (ax, ay, ref.acc_ned_mps2[2]))

@@ -415,15 +415,21 @@ class HeightObserver:
     barometer's latency is a few ms. The poles are slower than the vision observer's because
     a barometer is noisier (about 10 cm at 50 Hz for an MS5611).
 
-    ``offset_m`` lets the caller carry a vision-referenced height across a vision loss:
-    ``z_ned_m`` = baro height + offset, where the caller keeps the offset equal to
-    (vision z - baro z) while vision is available, so the switch does not jump.
+    ``offset_m`` carries a vision-referenced height across a vision loss: ``z_ned_m`` =
+    baro height + offset, where :meth:`update` keeps the offset equal to (vision z - baro z)
+    while a fresh vision height is given, so the switch does not jump.
+
+    :meth:`update` is the flight core's one call per IMU sample: the barometer sample if a
+    new one came (with the ground reference following the barometer's drift while the
+    vehicle is on the ground), the prediction, and the vision offset.
     """
 
-    def __init__(self, poles_rad_s: Poles = (-1.0, -1.5, -2.0), bias_max_mps2: float = 3.0
-                 ) -> None:
+    def __init__(self, poles_rad_s: Poles = (-1.0, -1.5, -2.0), bias_max_mps2: float = 3.0,
+                 ground_gain: float = 0.02) -> None:
         self.set_poles(poles_rad_s)
         self.bias_max_mps2 = bias_max_mps2
+        # on the ground, the reference moves this fraction of the way to each baro sample
+        self.ground_gain = ground_gain
         self.ground_alt_m = math.nan
         self.offset_m = 0.0
         self._z = self._v = self._b = 0.0
@@ -465,6 +471,26 @@ class HeightObserver:
         if not math.isfinite(alt_m) or not math.isfinite(self.ground_alt_m):
             return
         self._y = -(alt_m - self.ground_alt_m)
+
+    def update(self, dt_s: float, accel_z_ned_mps2: float, pressure_alt_m: float | None,
+               on_ground: bool, vision_z_ned_m: float | None) -> None:
+        """One IMU step [s] with the world vertical acceleration [m/s^2, NED].
+
+        pressure_alt_m: a new barometer sample [m, up], or None when there is none.
+        on_ground: the vehicle is on the ground (landed, controller off): the ground
+            reference follows the barometer's drift (the first sample sets it).
+        vision_z_ned_m: a fresh vision height [m, NED], or None: the offset to carry.
+        """
+        if pressure_alt_m is not None:
+            if on_ground:
+                if math.isfinite(self.ground_alt_m):
+                    self.ground_alt_m += self.ground_gain * (pressure_alt_m - self.ground_alt_m)
+                else:
+                    self.set_ground(pressure_alt_m)
+            self.add_pressure_alt(pressure_alt_m)
+        self.predict(dt_s, accel_z_ned_mps2)
+        if vision_z_ned_m is not None and self.valid:
+            self.offset_m = vision_z_ned_m - self._z
 
     def predict(self, dt_s: float, accel_z_ned_mps2: float) -> None:
         """One IMU step of eq. 8 on z (the last baro sample held between samples)."""

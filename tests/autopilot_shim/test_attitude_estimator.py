@@ -8,7 +8,11 @@ import numpy as np
 import pytest
 
 from autopilot_shim import quat as Q
-from autopilot_shim.attitude_estimator import AttitudeEstimator, MahonyParams
+from autopilot_shim.attitude_estimator import (
+    AttitudeEstimator,
+    KinematicAcceleration,
+    MahonyParams,
+)
 
 G = 9.80665
 MAG_NED = (0.21, 0.0, 0.43)
@@ -40,10 +44,10 @@ class Imu:
         return gyro, acc, mag
 
 
-def run_static(est, imu, q_true, seconds, use_mag=True):
+def run_static(est, imu, q_true, seconds, use_mag=True, aligning=False):
     for _ in range(int(seconds / DT)):
         g, a, m = imu.sample(q_true, (0.0, 0.0, 0.0))
-        est.update(DT, g, a, m if use_mag else None)
+        est.update(DT, g, a, m if use_mag else None, aligning=aligning)
 
 
 def tilt_error(q_est, q_true):
@@ -213,16 +217,51 @@ def test_aligning_on_the_ground_learns_the_gyro_bias_fast_with_low_flight_gains(
     slow = AttitudeEstimator(MahonyParams(kp=0.2, ki=0.01, mag_kp=0.3, kp_align=0.0,
                                           ki_align=0.0))
     fast = AttitudeEstimator(p)
-    fast.aligning = True  # disarmed on the ground
-    # WHEN both sit still for 3 s
+    # WHEN both sit still for 3 s, the fast one aligning (disarmed on the ground)
     run_static(slow, Imu(seed=4), q, 3.0)
-    run_static(fast, Imu(seed=4), q, 3.0)
+    run_static(fast, Imu(seed=4), q, 3.0, aligning=True)
     # THEN only the aligning one has the bias, and it then keeps it with the flight gains
     def bias_err(e):
         return max(abs(e.gyro_bias_frd_rad_s[i] - BIAS[i]) for i in range(3))
     assert bias_err(fast) < 0.002
     assert bias_err(slow) > 0.005
-    fast.aligning = False
     run_static(fast, Imu(seed=5), q, 2.0)
     assert bias_err(fast) < 0.003
     assert tilt_error(fast.q_wxyz, q) < 0.01
+
+
+def test_without_the_accelerometer_the_gyros_carry_the_attitude_alone():
+    # GIVEN a converged estimator and an accelerometer that reads a 0.1 rad tilt (drag)
+    q = Q.quat_from_euler(0.0, 0.0, 0.0)
+    runs = {}
+    for use_accel in (True, False):
+        est = AttitudeEstimator()
+        run_static(est, Imu(seed=6, bias=(0.0, 0.0, 0.0)), q, 3.0)
+        g_ms2 = 9.80665
+        drag = (0.0, -g_ms2 * math.sin(0.1), -g_ms2 * math.cos(0.1))
+        # WHEN it runs 2 s on that reading with the accelerometer on or off
+        for _ in range(2000):
+            est.update(DT, (0.0, 0.0, 0.0), drag, None, use_accel=use_accel)
+        runs[use_accel] = tilt_error(est.q_wxyz, q)
+    # THEN only the one that used it followed the false tilt
+    assert runs[True] > 0.05
+    assert runs[False] < 0.01
+
+
+def test_kinematic_acceleration_is_the_high_passed_derivative_of_the_velocity():
+    # GIVEN a velocity ramp of 0.5 m/s^2 north, fresh and armed
+    ka = KinematicAcceleration(tau_s=0.2)
+    acc = None
+    for k in range(5000):
+        acc = ka.update(0.001, (0.5 * k * 0.001, 0.0, 0.0), True)
+    # THEN after a few time constants the output is the ramp's slope (the discrete filter's
+    # steady state: slope * (1 - dt / tau))
+    assert acc is not None and acc == pytest.approx((0.5 * (1 - 0.001 / 0.2), 0.0, 0.0),
+                                                    abs=1e-9)
+    assert ka.acc_ned_mps2 == acc
+    # WHEN the velocity is not fresh, there is none, and the filter restarts on the velocity
+    assert ka.update(0.001, (3.0, 0.0, 0.0), False) is None and ka.acc_ned_mps2 is None
+    assert ka.update(0.001, (3.0, 0.0, 0.0), True) == (0.0, 0.0, 0.0)
+    # AND tau <= 0 turns it off
+    ka.set_params(0.0)
+    assert ka.update(0.001, (3.0, 0.0, 0.0), True) is None

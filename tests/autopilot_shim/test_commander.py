@@ -14,9 +14,9 @@ from autopilot_shim.commander import (
 )
 
 
-def est(att=True, pos=True, p=(0.0, 0.0, -0.1), v=(0.0, 0.0, 0.0)):
+def est(att=True, pos=True, p=(0.0, 0.0, -0.1), v=(0.0, 0.0, 0.0), t_usec=0):
     return EstimateStatus(attitude_ok=att, position_ok=pos, pos_ned_m=p, vel_ned_mps=v,
-                          yaw_rad=0.3)
+                          yaw_rad=0.3, time_usec=t_usec)
 
 
 @pytest.mark.parametrize("att, pos, result, words", [
@@ -95,47 +95,57 @@ def flying():
 
 
 def stream(c, t0_us, n, pos=(2.0, 0.0, -1.5), every_us=50_000):
+    """``n`` setpoints from ``t0_us`` on; returns the time of the last [us]."""
+    t = t0_us
     for k in range(n):
-        c.time_usec = t0_us + k * every_us
-        c.offboard_input(OffboardSetpoint(c.time_usec, pos, (NAN, NAN, NAN), NAN, NAN))
+        t = t0_us + k * every_us
+        c.offboard_input(OffboardSetpoint(t, pos, (NAN, NAN, NAN), NAN, NAN))
+    return t
 
 
 def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one():
     c = flying()
-    c.time_usec = 5_000_000
-    out = c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5)))
+    out = c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5), t_usec=5_000_000))
     assert out.result == Result.DENIED and "setpoint" in out.text
-    stream(c, 5_000_000, 5)
-    assert c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5))).ok
-    c.update(0.001, est(p=(0, 0, -1.5)), (0, 0, -1.5))
+    t = stream(c, 5_000_000, 5)
+    assert c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5), t_usec=t)).ok
+    c.update(0.001, est(p=(0, 0, -1.5), t_usec=t), (0, 0, -1.5))
     assert c.pos_cmd_ned_m == pytest.approx((2.0, 0.0, -1.5))
+
+
+def test_offboard_is_refused_once_the_stream_is_older_than_the_loss_time():
+    c = flying()
+    t = stream(c, 5_000_000, 5)
+    late = t + 1_000_001  # COM_OF_LOSS_T = 1 s
+    out = c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5), t_usec=late))
+    assert out.result == Result.DENIED and "setpoint" in out.text
+    assert c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5), t_usec=late - 1)).ok
 
 
 def test_offboard_loss_fails_safe_to_hold_then_lands():
     c = flying()
-    stream(c, 5_000_000, 5)
-    c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5)))
+    t = stream(c, 5_000_000, 5)
+    c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5), t_usec=t))
     here = (1.0, 0.2, -1.5)
-    c.time_usec += 1_500_000  # the stream stopped 1.5 s ago
-    c.update(0.001, est(p=here), here)
+    t += 1_500_000  # the stream stopped 1.5 s ago
+    c.update(0.001, est(p=here, t_usec=t), here)
     assert (c.main_mode, c.sub_mode) == (MainMode.AUTO, AutoSubMode.LOITER)
     assert "Offboard lost: holding position" in c.events
     for _ in range(5100):
-        c.time_usec += 1000
-        c.update(0.001, est(p=here), here)
+        t += 1000
+        c.update(0.001, est(p=here, t_usec=t), here)
     assert c.sub_mode == AutoSubMode.LAND
 
 
 def test_velocity_setpoints_move_the_command_at_that_speed():
     c = flying()
-    c.time_usec = 5_000_000
+    t = 5_000_000
     for _ in range(3):
-        c.time_usec += 50_000
-        c.offboard_input(OffboardSetpoint(c.time_usec, (NAN, NAN, NAN), (1.0, 0.0, NAN), NAN,
-                                          0.5))
-    c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5)))
+        t += 50_000
+        c.offboard_input(OffboardSetpoint(t, (NAN, NAN, NAN), (1.0, 0.0, NAN), NAN, 0.5))
+    c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5), t_usec=t))
     for _ in range(500):
-        c.update(0.001, est(p=(0, 0, -1.5)), (0, 0, -1.5))
+        c.update(0.001, est(p=(0, 0, -1.5), t_usec=t), (0, 0, -1.5))
     assert c.pos_cmd_ned_m[0] == pytest.approx(0.5, abs=1e-6)
     assert c.yaw_sp_rad == pytest.approx(0.3 + 0.25, abs=1e-6)
 
@@ -181,16 +191,16 @@ from autopilot_shim.commander import AttitudeTarget  # noqa: E402
 def test_attitude_targets_fly_offboard_until_a_position_setpoint_is_newer():
     c = flying()
     q = (0.9962, 0.0872, 0.0, 0.0)
+    t = 5_000_000
     for k in range(3):
-        c.time_usec = 5_000_000 + k * 50_000
-        c.attitude_input(AttitudeTarget(c.time_usec, q, 0.45))
-    assert c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5))).ok
-    c.update(0.001, est(p=(0, 0, -1.5)), (0, 0, -1.5))
+        t = 5_000_000 + k * 50_000
+        c.attitude_input(AttitudeTarget(t, q, 0.45))
+    assert c.set_mode(MainMode.OFFBOARD, 0, est(p=(0, 0, -1.5), t_usec=t)).ok
+    c.update(0.001, est(p=(0, 0, -1.5), t_usec=t), (0, 0, -1.5))
     got = c.attitude_target()
     assert got is not None and got.q_wxyz == q and got.thrust_norm == 0.45
-    c.time_usec += 50_000
-    c.offboard_input(OffboardSetpoint(c.time_usec, (1.0, 0.0, -1.5), (NAN, NAN, NAN), NAN,
-                                      NAN))
+    t += 50_000
+    c.offboard_input(OffboardSetpoint(t, (1.0, 0.0, -1.5), (NAN, NAN, NAN), NAN, NAN))
     assert c.attitude_target() is None  # back to position control
 
 
@@ -243,3 +253,25 @@ def test_acceleration_setpoints_become_the_pseudo_control():
     # the thrust tilts toward the commanded horizontal acceleration
     w, x, y, z = core.last_q_sp
     assert y < 0 and x < 0  # pitch forward (north) and roll left (west)
+
+
+@pytest.mark.parametrize("yaw, fwd, right, north, east", [
+    (0.0, 1.0, 0.0, 4.0, 0.0),
+    (0.0, 0.0, -0.5, 0.0, -2.0),
+    (math.pi / 2, 1.0, 0.0, 0.0, 4.0),  # heading east: forward is east
+    (math.pi / 2, 0.0, 1.0, -4.0, 0.0),  # and right is south
+])
+def test_sticks_are_an_acceleration_in_the_heading_frame_while_fresh(yaw, fwd, right, north,
+                                                                     east):
+    c = Commander(CommanderParams(xy_acc_max_mps2=4.0))
+    assert c.manual_acceleration_ned(0, yaw) == (0.0, 0.0)  # no sticks yet
+    c.manual_input(fwd, right, 1_000_000)
+    a = c.manual_acceleration_ned(1_500_000, yaw)
+    assert a == pytest.approx((north, east), abs=1e-12)
+    assert c.manual_acceleration_ned(1_500_001, yaw) == (0.0, 0.0)  # released after 0.5 s
+
+
+def test_sticks_are_clamped_and_nan_is_centred():
+    c = Commander(CommanderParams())
+    c.manual_input(3.0, math.nan, 0)
+    assert c.manual_xy == (1.0, 0.0) and c.manual_fresh(0)

@@ -24,8 +24,8 @@ from autopilot_shim.quat import quat_to_euler
 NAN = float("nan")
 
 
-def est(position_ok=False, height_ok=True, p=(0.0, 0.0, 0.0)):
-    return EstimateStatus(True, position_ok, p, (0.0, 0.0, 0.0), 0.0, height_ok)
+def est(position_ok=False, height_ok=True, p=(0.0, 0.0, 0.0), t_usec=0):
+    return EstimateStatus(True, position_ok, p, (0.0, 0.0, 0.0), 0.0, height_ok, t_usec)
 
 
 def sample(t_usec, alt_m=0.0, baro=False):
@@ -43,8 +43,23 @@ def test_height_observer_follows_the_pressure_height(alt_m):
             h.add_pressure_alt(100.0 + alt_m)
         h.predict(0.001, 0.0)
     assert h.z_ned_m == pytest.approx(-alt_m, abs=0.01)
-    h.offset_m = 0.25  # carried vision offset
+    # a fresh vision height 0.25 m below: the height is the vision's, carried on without it
+    h.update(0.001, 0.0, None, False, -alt_m + 0.25)
+    assert h.z_ned_m == pytest.approx(-alt_m + 0.25, abs=1e-9)
+    h.update(0.001, 0.0, None, False, None)
     assert h.z_ned_m == pytest.approx(-alt_m + 0.25, abs=0.01)
+
+
+def test_height_observer_ground_reference_follows_the_baro_only_on_the_ground():
+    h = HeightObserver(ground_gain=0.5)
+    h.update(0.001, 0.0, 100.0, True, None)  # the first sample on the ground sets it
+    assert h.valid and h.ground_alt_m == 100.0 and h.z_ned_m == 0.0
+    h.update(0.001, 0.0, 100.4, True, None)  # drift on the ground: half the way
+    assert h.ground_alt_m == pytest.approx(100.2)
+    h.update(0.001, 0.0, 101.0, False, None)  # in flight: the reference stays
+    assert h.ground_alt_m == pytest.approx(100.2)
+    h.update(0.001, 0.0, None, True, None)  # no baro sample: nothing to follow
+    assert h.ground_alt_m == pytest.approx(100.2)
 
 
 def test_height_observer_ignores_samples_before_a_ground_reference():
@@ -80,12 +95,12 @@ def test_offboard_without_position_needs_a_height_only_setpoint():
     c = Commander(CommanderParams())
     c.main_mode = MainMode.ALTCTL
     assert c.arm(est()).ok and c.takeoff(est()).ok
-    c.time_usec = 1_000_000
-    c.offboard_input(OffboardSetpoint(c.time_usec, (1.0, 0.0, -1.4), (NAN,) * 3, NAN, NAN))
-    out = c.set_mode(MainMode.OFFBOARD, 0, est())
+    now = est(t_usec=1_000_000)
+    c.offboard_input(OffboardSetpoint(now.time_usec, (1.0, 0.0, -1.4), (NAN,) * 3, NAN, NAN))
+    out = c.set_mode(MainMode.OFFBOARD, 0, now)
     assert out.result == Result.DENIED and "position" in out.text
-    c.offboard_input(OffboardSetpoint(c.time_usec, (NAN, NAN, -1.4), (NAN,) * 3, NAN, NAN))
-    assert c.set_mode(MainMode.OFFBOARD, 0, est()).ok and c.xy_free
+    c.offboard_input(OffboardSetpoint(now.time_usec, (NAN, NAN, -1.4), (NAN,) * 3, NAN, NAN))
+    assert c.set_mode(MainMode.OFFBOARD, 0, now).ok and c.xy_free
 
 
 def _aligned_core():
@@ -159,7 +174,7 @@ def test_safety_pilot_sticks_fly_the_free_axes(fwd, right, sign_pitch, sign_roll
     # WHEN a pilot's MANUAL_CONTROL sticks arrive
     for _ in range(100):
         t += 1000
-        cmd.manual_input(fwd, right)
+        cmd.manual_input(fwd, right, core.time_usec)
         core.tick(sample(t, 0.0, t % 20_000 == 0))
     # THEN the attitude setpoint tilts that way (forward stick: nose down, right: roll right)
     roll, pitch, _ = quat_to_euler(core.last_q_sp)
