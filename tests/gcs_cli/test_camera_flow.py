@@ -18,8 +18,11 @@ THEN every command exits 0 with the state it waited for, and the sim's truth
      more than RTL_RETURN_ALT, landed and disarmed there. Afterwards: the autopilot's
      LOCAL_POSITION_NED never stepped by 0.1 m through the reset.
 
-The flight steps share one flight and run in file order; after a failed one the later
-ones are skipped (they would only fail for the same reason).
+The steps share one flight, but each brings it to the stage it needs first
+(``ensure(fl, stage)``: fresh on the ground, airborne on height, hovering on vision, back
+over home, landed), by flying the steps before it, or by a new `sitl up` when the flight
+is past that stage, was stopped or broke in a failed step; so each test runs alone
+(``pytest -k``) and in any order (pytest-randomly), and in file order it is one flight.
 """
 
 from __future__ import annotations
@@ -29,12 +32,9 @@ import io
 import json
 import math
 import os
-import re
-import signal
 import subprocess
-import sys
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,11 +45,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from gcs_cli import cli, plan  # noqa: E402
+from tests.sitl import sitl_up  # noqa: E402
 from wire.px4_modes import mode_name  # noqa: E402
 
-UP_LINE = re.compile(
-    r"GCS link: udp 127\.0\.0\.1:(\d+) sends to (\d+); onboard/API link: udp "
-    r"127\.0\.0\.1:(\d+) sends to (\d+); Zenoh \(fleet/1/\*\*\): tcp/127\.0\.0\.1:(\d+)")
 HOVER_M = 1.4  # take-off height [m] (the VSLAM init holds it afterwards)
 SQUARE_M = 0.5  # side of the waypoint square [m]
 VEL_MAX_MPS = 0.3  # MPC_XY_VEL_MAX set by gcs before the mission
@@ -178,99 +176,100 @@ class TlogTail:
 
 
 # -- the flight ---------------------------------------------------------------------------
-@dataclass
+#: The flight's stages, in the order one flight passes them; a stage is left only forward.
+STAGES = ("fresh", "airborne", "vision", "home", "landed")
+
+
 class Flight:
-    """The running `sitl up` and what the steps learnt."""
+    """The module's `sitl up` (started again when a test needs a stage the running flight
+    is past) and what its steps learnt: ``stage`` (one of STAGES, or "broken" after a step
+    failed, "stopped" after the SITL was stopped) and ``notes``."""
 
-    proc: subprocess.Popen[bytes]
-    out: Path
-    gcs_remote: int
-    zenoh: int
-    tail: TlogTail
-    broken: str = ""
-    notes: dict[str, Any] = field(default_factory=dict)
+    def __init__(self, tmp_path_factory: pytest.TempPathFactory) -> None:
+        self._factory = tmp_path_factory
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.out = Path()
+        self.gcs_remote = self.zenoh = 0
+        self.tail = TlogTail(Path("/nonexistent"))
+        self.stage = "stopped"
+        self.notes: dict[str, Any] = {}
+        self.starts = 0  # how many `sitl up` this module started
 
+    def start(self) -> None:
+        """A new `sitl up --vision camera --isolated --speed 0` (the old one stopped)."""
+        self.stop()
+        self.out = self._factory.mktemp("camera_flow")
+        self.proc, ports = sitl_up.start_up_logged(self.out, "--vision", "camera", "--speed",
+                                                   "0")
+        assert ports.zenoh is not None, "sitl up --vision camera printed no Zenoh port"
+        self.gcs_remote, self.zenoh = ports.gcs_remote, ports.zenoh
+        self.tail = TlogTail(self.out / "flight.tlog")
+        self.stage, self.notes = "fresh", {}
+        self.starts += 1
 
-def start_up(out: Path, timeout_s: float = 120.0) -> tuple[subprocess.Popen[bytes], re.Match]:
-    """`sitl up --vision camera --isolated --speed 0`, once it printed its ports."""
-    err = out / "sitl_up.err"
-    with open(err, "wb") as f:
-        proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "up", "--vision",
-                                 "camera", "--isolated", "--speed", "0", "--out", str(out)],
-                                stdout=subprocess.DEVNULL, stderr=f)
-    deadline = time.monotonic() + timeout_s
-    while True:
-        text = err.read_text(errors="replace")
-        m = UP_LINE.search(text)
-        if m:
-            return proc, m
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            proc.wait()
-            raise AssertionError(f"sitl up did not come up:\n{text}")
-        time.sleep(0.2)
+    def stop(self) -> int | None:
+        """Ctrl-C the running `sitl up`; its exit status (None if none ran)."""
+        self.tail.close()
+        if self.proc is None:
+            return None
+        rc = sitl_up.stop_up(self.proc)
+        self.proc, self.stage = None, "stopped"
+        return rc
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
 
 
 @pytest.fixture(scope="module")
 def fl(tmp_path_factory):
-    out = tmp_path_factory.mktemp("camera_flow")
-    proc, m = start_up(out)
-    flight = Flight(proc, out, int(m.group(2)), int(m.group(5)), TlogTail(out / "flight.tlog"))
+    flight = Flight(tmp_path_factory)
     yield flight
-    flight.tail.close()
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    flight.stop()
 
 
-#: Checks on what the flight recorded (they neither need a flying vehicle nor stop it).
-AFTER_THE_FLIGHT = {"test_the_vslam_reset_kept_the_estimate_continuous",
-                    "test_sitl_stops_cleanly"}
-
-
-@pytest.fixture(autouse=True)
-def _one_flight(fl, request):
-    """Skip the flight steps after a failed one (they share the flight); name it."""
-    if request.node.name in AFTER_THE_FLIGHT:
+@contextlib.contextmanager
+def flying(fl: Flight):
+    """A step that moves the vehicle: if it fails, the flight is in no known stage."""
+    try:
         yield
-        return
-    if fl.broken:
-        pytest.fail(f"not flown: the shared flight broke earlier, in {fl.broken}")
-    failed = request.session.testsfailed
-    yield
-    if request.session.testsfailed > failed:  # this step's call failed (reported by now)
-        fl.broken = request.node.name
+    except BaseException:
+        fl.stage = "broken"
+        raise
+
+
+def ensure_running(fl: Flight) -> None:
+    """A SITL in a known stage (a new one after a stop or a broken step)."""
+    if not fl.running or fl.stage not in STAGES:
+        fl.start()
+
+
+def ensure(fl: Flight, stage: str) -> None:
+    """Bring the shared flight to ``stage``: fly the steps from where it is; a new SITL
+    (from "fresh") when it is past ``stage``, stopped or broken. Idempotent."""
+    ensure_running(fl)
+    if STAGES.index(fl.stage) > STAGES.index(stage):
+        fl.start()
+    while fl.stage != stage:
+        nxt = STAGES[STAGES.index(fl.stage) + 1]
+        with flying(fl):
+            STEPS[nxt](fl)
+        fl.stage = nxt
 
 
 def gcs(fl: Flight, *args: str) -> tuple[int, dict[str, Any]]:
     """`gcs --connect udpin://127.0.0.1:<GCS port> --json ARGS` in this process."""
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = cli.main(["--connect", f"udpin://127.0.0.1:{fl.gcs_remote}", "--json", *args])
-    try:
-        return rc, json.loads(buf.getvalue())
-    except json.JSONDecodeError:
-        pytest.fail(f"gcs {' '.join(args)}: not one JSON object: {buf.getvalue()!r}")
+    return sitl_up.gcs_json(fl.gcs_remote, *args)
 
 
 def ok(fl: Flight, *args: str) -> dict[str, Any]:
-    rc, out = gcs(fl, *args)
-    assert rc == 0 and out["ok"], f"gcs {' '.join(args)}: {out}"
-    return out
+    return sitl_up.gcs_ok(fl.gcs_remote, *args)
 
 
-def wait_status(fl: Flight, cond: Any, what: str, timeout_s: float) -> dict[str, Any]:
-    """Poll `gcs status` until ``cond(status)``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        st = ok(fl, "status", "--timeout", "5")
-        if cond(st):
-            return st
-        assert time.monotonic() < deadline, f"{what} not within {timeout_s:g} s: {st}"
+def wait_status(fl: Flight, cond: Callable[[dict[str, Any]], bool], what: str,
+                timeout_s: float) -> dict[str, Any]:
+    """Poll `gcs status` until ``cond(status)`` (fails with the companion's log)."""
+    return sitl_up.wait_status(fl.gcs_remote, cond, what, timeout_s, fl.out)
 
 
 def settle(fl: Flight, timeout_s: float = 30.0, speed_mps: float = 0.1) -> float:
@@ -298,25 +297,22 @@ def hover_check(fl: Flight, t0_s: float, t1_s: float, height_m: float,
     return tr
 
 
-# -- the steps ----------------------------------------------------------------------------
-def test_on_the_ground_the_companion_talks(fl):
-    st = wait_status(fl, lambda s: s["health"]["attitude_ok"], "attitude estimate", 60)
-    assert (st["mode"], st["armed"], st["landed"]) == ("POSCTL", False, "on ground")
-    assert st["vslam"]["state"] == "not_initialised"  # the real companion answers
-    assert not st["health"]["local_position_ok"]  # no vision before VSLAM init
-    vs = ok(fl, "vslam", "status")
-    assert vs["state"] == "not_initialised" and 5.0 < vs["rate_hz"] < 12.0  # frames come
+# -- the steps: each checks what it did; ensure() flies them to reach a stage --------------
+TUNING = (("MPC_TILTMAX_AIR", TILT_MAX_DEG), ("MPC_ACC_HOR_MAX", ACC_MAX_MPS2),
+          ("MPC_XY_VEL_MAX", VEL_MAX_MPS), ("RTL_RETURN_ALT", RTL_ALT_M))
 
 
-def test_param_changes_tune_the_flight(fl):
-    """The paper's online tuning: limits whose effect the truth shows in the later steps."""
-    for name, value in (("MPC_TILTMAX_AIR", TILT_MAX_DEG), ("MPC_ACC_HOR_MAX", ACC_MAX_MPS2),
-                        ("MPC_XY_VEL_MAX", VEL_MAX_MPS), ("RTL_RETURN_ALT", RTL_ALT_M)):
+def tune(fl: Flight) -> None:
+    """The paper's online tuning (idempotent): limits whose effect the truth shows in the
+    later steps."""
+    for name, value in TUNING:
         assert ok(fl, "param", "set", name, str(value))["value"] == pytest.approx(value)
-        assert ok(fl, "param", "get", name)["value"] == pytest.approx(value)
 
 
-def test_altctl_arm_and_takeoff_on_height_alone(fl):
+def takeoff_on_height_alone(fl: Flight) -> None:
+    """fresh -> airborne: tuned, ALTCTL, armed, 1.4 m up on the barometer."""
+    wait_status(fl, lambda s: s["health"]["attitude_ok"], "attitude estimate", 60)
+    tune(fl)
     assert ok(fl, "mode", "ALTCTL")["mode"] == "ALTCTL"
     out = ok(fl, "arm")
     assert out["armed"] and out["mode"] == "ALTCTL"
@@ -325,14 +321,19 @@ def test_altctl_arm_and_takeoff_on_height_alone(fl):
     assert np.all(np.abs(tr[:, 3]) < 0.05) and np.hypot(tr[:, 4], tr[:, 5]).max() < 0.05
     fl.notes["takeoff_s"] = t
     out = ok(fl, "takeoff", "--alt", str(HOVER_M), "--timeout", "30")
-    assert out["mode"] == "ALTCTL" and out["position_ned_m"][2] == pytest.approx(
-        -HOVER_M, abs=0.08)
+    assert out["position_ned_m"][2] == pytest.approx(-HOVER_M, abs=0.08)
+    # the take-off hands back to ALTCTL (on height alone): gcs reports the mode of the last
+    # HEARTBEAT (1 Hz), which may still be the take-off's when gcs is done first
+    if out["mode"] != "ALTCTL":
+        assert out["mode"] == "AUTO.TAKEOFF", out
+        wait_status(fl, lambda s: s["mode"] == "ALTCTL", "ALTCTL after the take-off", 10)
     t = fl.tail.advance()
     tr = fl.tail.truth_between(t - 0.5)
     assert np.all(np.abs(tr[:, 3] - HOVER_M) < 0.15), tr[:, 3]
 
 
-def test_vslam_init_then_hover_on_vision(fl):
+def vslam_init_then_hover(fl: Flight) -> None:
+    """airborne -> vision: the VSLAM init climbs, makes the map, OFFBOARD; hovering."""
     out = ok(fl, "vslam", "init")  # at once: without x/y position the vehicle drifts
     assert out["status"]["state"] in ("initialising", "tracking")
     t_init = fl.tail.advance(0.0)
@@ -353,7 +354,113 @@ def test_vslam_init_then_hover_on_vision(fl):
     assert tr[:, 6].max() < TILT_MAX_DEG + 2.0  # MPC_TILTMAX_AIR held
 
 
+def rtl_over_the_take_off_point(fl: Flight) -> None:
+    """vision -> home: AUTO.RTL brings the vehicle back over home, no higher than
+    RTL_RETURN_ALT."""
+    tail = fl.tail
+    t0 = tail.advance(0.0)
+    assert ok(fl, "mode", "AUTO.RTL")["mode"] == "AUTO.RTL"
+    deadline = time.monotonic() + 60
+    while True:  # home is the local origin: the truth minus the VSLAM frame's offset
+        t = tail.advance(0.3)
+        now = tail.truth_between(t - 0.2)[-1]
+        home_err = np.hypot(*(now[1:3] - fl.notes["offset"]))
+        if home_err < 0.15 and math.hypot(now[4], now[5]) < 0.1:
+            break
+        assert time.monotonic() < deadline, f"not back over home: {home_err:.2f} m off"
+    tr = tail.truth_between(t0, t)
+    # no higher than RTL_RETURN_ALT as set by gcs (the default would climb to 3 m)
+    assert tr[:, 3].max() < RTL_ALT_M + 0.2 and tr[:, 3].min() > 0.8
+    assert [m for m in tail.modes if m[0] >= t0 - 1][-1][1] in ("AUTO.RTL", "AUTO.LAND")
+
+
+def land_and_disarm(fl: Flight) -> None:
+    """home -> landed: on the ground at home, disarmed."""
+    tail = fl.tail
+    out = ok(fl, "land", "--timeout", "60")
+    assert out["summary"] == "landed and disarmed" and not out["armed"]
+    t = tail.advance()
+    now = tail.truth_between(t - 0.3)
+    assert np.all(np.abs(now[:, 3]) < 0.05), "not on the ground"
+    assert np.hypot(*(now[-1, 1:3] - fl.notes["offset"])) < 0.3  # at home
+    assert tail.modes[-1][2] is False
+
+
+STEPS: dict[str, Callable[[Flight], None]] = {
+    "airborne": takeoff_on_height_alone, "vision": vslam_init_then_hover,
+    "home": rtl_over_the_take_off_point, "landed": land_and_disarm}
+
+
+def vslam_reset_in_flight(fl: Flight) -> None:
+    """At the vision stage: a VSLAM reset; the vehicle holds and hovers on the new map.
+    Notes the reset's figures (``notes["reset"]``) and the new map's frame."""
+    tail = fl.tail
+    t_cmd = tail.advance(0.0)
+    resets0 = max((v[4] for v in tail.vision), default=0)
+    out = ok(fl, "vslam", "reset")
+    assert out["status"]["state"] in ("not_initialised", "initialising")
+    st = wait_status(fl, lambda s: s["vslam"]["state"] == "tracking"
+                     and s["vslam"]["quality"] == "good" and s["vslam"]["resets"] == resets0 + 1
+                     and s["health"]["local_position_ok"], "VSLAM back after the reset", 60)
+    assert st["mode"] == "OFFBOARD"
+    t_back = tail.advance(2.0)
+    # vision came back, with the next reset counter
+    new = [v for v in tail.vision if v[0] > t_cmd and v[4] == resets0 + 1]
+    assert len(new) > 10, "no VISION_POSITION_ESTIMATE with the new reset counter"
+    # the vehicle stayed in the air at the hover height (plus the init climb), held x/y
+    # within 0.3 m (the old map keeps the estimates going until the new one is made), and
+    # hovers on the new map
+    tr = tail.truth_between(t_cmd, t_back)
+    assert tr[:, 3].min() > HOVER_M - 0.25 and tr[:, 3].max() < HOVER_M + 0.55
+    assert np.hypot(tr[:, 4], tr[:, 5]).max() < 0.3 and tr[:, 6].max() < TILT_MAX_DEG + 2.0
+    assert np.max(np.hypot(tr[:, 1] - tr[0, 1], tr[:, 2] - tr[0, 2])) < 0.3
+    t_still = settle(fl)
+    t1 = tail.advance(2.0)
+    hover_check(fl, t_still, t1, HOVER_M)
+    off, spread = tail.offset_ne(t_still, t1)
+    assert spread < 0.05
+    # checked by test_the_vslam_reset_kept_the_estimate_continuous
+    es = tail.est_between(t_cmd - 0.5, new[0][0] + 2.0)
+    jumps = np.linalg.norm(np.diff(es[:, 1:4], axis=0), axis=1)
+    fl.notes["reset"] = {"jump_m": float(jumps.max()), "vision_gap_s": new[0][0] - t_cmd,
+                         "excursion_m": float(np.max(np.hypot(tr[:, 1] - tr[0, 1],
+                                                              tr[:, 2] - tr[0, 2]))),
+                         "frame_shift_m": float(np.hypot(*(off - fl.notes["offset"])))}
+    fl.notes["offset"] = off  # the new map's frame in the truth, for the return home
+
+
+# -- the tests ----------------------------------------------------------------------------
+def test_on_the_ground_the_companion_talks(fl):
+    ensure(fl, "fresh")
+    st = wait_status(fl, lambda s: s["health"]["attitude_ok"], "attitude estimate", 60)
+    assert (st["mode"], st["armed"], st["landed"]) == ("POSCTL", False, "on ground")
+    assert st["vslam"]["state"] == "not_initialised"  # the real companion answers
+    assert not st["health"]["local_position_ok"]  # no vision before VSLAM init
+    vs = ok(fl, "vslam", "status")
+    assert vs["state"] == "not_initialised" and 5.0 < vs["rate_hz"] < 12.0  # frames come
+
+
+def test_param_changes_tune_the_flight(fl):
+    """The paper's online tuning: limits whose effect the truth shows in the other tests
+    (each flight sets them again before its take-off: setting them is idempotent)."""
+    ensure_running(fl)
+    tune(fl)
+    for name, value in TUNING:
+        assert ok(fl, "param", "get", name)["value"] == pytest.approx(value)
+
+
+def test_altctl_arm_and_takeoff_on_height_alone(fl):
+    ensure(fl, "fresh")
+    ensure(fl, "airborne")  # takeoff_on_height_alone
+
+
+def test_vslam_init_then_hover_on_vision(fl):
+    ensure(fl, "airborne")
+    ensure(fl, "vision")  # vslam_init_then_hover
+
+
 def test_dashboard_lists_the_vehicle_with_live_values(fl):
+    ensure(fl, "vision")
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = cli.main(["dashboard", "--once", "--json", "--wait", "4", "--zenoh-connect",
@@ -381,6 +488,12 @@ def test_dashboard_lists_the_vehicle_with_live_values(fl):
 
 
 def test_four_waypoints_from_a_plan_on_the_companion(fl, tmp_path):
+    ensure(fl, "vision")
+    with flying(fl):
+        fly_the_square(fl, tmp_path)
+
+
+def fly_the_square(fl: Flight, tmp_path: Path) -> None:
     st = ok(fl, "status")
     n0, e0, _ = st["position_ned_m"]
     # a QGroundControl plan drawn around where the vehicle hovers (relative altitude); the
@@ -425,80 +538,36 @@ def test_four_waypoints_from_a_plan_on_the_companion(fl, tmp_path):
 
 
 def test_vslam_reset_in_flight(fl):
-    tail = fl.tail
-    t_cmd = tail.advance(0.0)
-    resets0 = max((v[4] for v in tail.vision), default=0)
-    out = ok(fl, "vslam", "reset")
-    assert out["status"]["state"] in ("not_initialised", "initialising")
-    st = wait_status(fl, lambda s: s["vslam"]["state"] == "tracking"
-                     and s["vslam"]["quality"] == "good" and s["vslam"]["resets"] == resets0 + 1
-                     and s["health"]["local_position_ok"], "VSLAM back after the reset", 60)
-    assert st["mode"] == "OFFBOARD"
-    t_back = tail.advance(2.0)
-    # vision came back, with the next reset counter
-    new = [v for v in tail.vision if v[0] > t_cmd and v[4] == resets0 + 1]
-    assert len(new) > 10, "no VISION_POSITION_ESTIMATE with the new reset counter"
-    # the vehicle stayed in the air at the hover height (plus the init climb), held x/y
-    # within 0.3 m (the old map keeps the estimates going until the new one is made), and
-    # hovers on the new map
-    tr = tail.truth_between(t_cmd, t_back)
-    assert tr[:, 3].min() > HOVER_M - 0.25 and tr[:, 3].max() < HOVER_M + 0.55
-    assert np.hypot(tr[:, 4], tr[:, 5]).max() < 0.3 and tr[:, 6].max() < TILT_MAX_DEG + 2.0
-    assert np.max(np.hypot(tr[:, 1] - tr[0, 1], tr[:, 2] - tr[0, 2])) < 0.3
-    t_still = settle(fl)
-    t1 = tail.advance(2.0)
-    hover_check(fl, t_still, t1, HOVER_M)
-    off, spread = tail.offset_ne(t_still, t1)
-    assert spread < 0.05
-    # what the spec checks after the landing (so that the flight goes on)
-    es = tail.est_between(t_cmd - 0.5, new[0][0] + 2.0)
-    jumps = np.linalg.norm(np.diff(es[:, 1:4], axis=0), axis=1)
-    fl.notes["reset"] = {"jump_m": float(jumps.max()), "vision_gap_s": new[0][0] - t_cmd,
-                         "excursion_m": float(np.max(np.hypot(tr[:, 1] - tr[0, 1],
-                                                              tr[:, 2] - tr[0, 2]))),
-                         "frame_shift_m": float(np.hypot(*(off - fl.notes["offset"])))}
-    fl.notes["offset"] = off  # the new map's frame in the truth, for the return home
+    ensure(fl, "vision")
+    with flying(fl):
+        vslam_reset_in_flight(fl)
 
 
 def test_rtl_returns_over_the_take_off_point(fl):
-    tail = fl.tail
-    t0 = tail.advance(0.0)
-    assert ok(fl, "mode", "AUTO.RTL")["mode"] == "AUTO.RTL"
-    deadline = time.monotonic() + 60
-    while True:  # home is the local origin: the truth minus the VSLAM frame's offset
-        t = tail.advance(0.3)
-        now = tail.truth_between(t - 0.2)[-1]
-        home_err = np.hypot(*(now[1:3] - fl.notes["offset"]))
-        if home_err < 0.15 and math.hypot(now[4], now[5]) < 0.1:
-            break
-        assert time.monotonic() < deadline, f"not back over home: {home_err:.2f} m off"
-    tr = tail.truth_between(t0, t)
-    # no higher than RTL_RETURN_ALT as set by gcs (the default would climb to 3 m)
-    assert tr[:, 3].max() < RTL_ALT_M + 0.2 and tr[:, 3].min() > 0.8
-    assert [m for m in tail.modes if m[0] >= t0 - 1][-1][1] in ("AUTO.RTL", "AUTO.LAND")
+    ensure(fl, "vision")
+    ensure(fl, "home")  # rtl_over_the_take_off_point
 
 
 def test_land_and_disarm(fl):
-    tail = fl.tail
-    out = ok(fl, "land", "--timeout", "60")
-    assert out["summary"] == "landed and disarmed" and not out["armed"]
-    t = tail.advance()
-    now = tail.truth_between(t - 0.3)
-    assert np.all(np.abs(now[:, 3]) < 0.05), "not on the ground"
-    assert np.hypot(*(now[-1, 1:3] - fl.notes["offset"])) < 0.3  # at home
-    assert tail.modes[-1][2] is False
+    ensure(fl, "home")
+    ensure(fl, "landed")  # land_and_disarm
 
 
 def test_the_vslam_reset_kept_the_estimate_continuous(fl):
     """The reset's figures from the flight: the autopilot's LOCAL_POSITION_NED never
     stepped by 0.1 m between two samples (the new map continues the old frame)."""
-    r = fl.notes.get("reset")
-    assert r is not None, "the flight did not get to the VSLAM reset"
+    if "reset" not in fl.notes:  # this flight has not been reset yet: reset it now
+        ensure(fl, "vision")
+        with flying(fl):
+            vslam_reset_in_flight(fl)
+    r = fl.notes["reset"]
     print(f"VSLAM reset: {r}")
     assert r["jump_m"] < 0.1, r
 
 
 def test_sitl_stops_cleanly(fl):
-    fl.proc.send_signal(signal.SIGINT)
-    assert fl.proc.wait(timeout=60) == 0
-    assert (fl.out / "companion.npz").exists()  # the companion saved its record on the way
+    """Ctrl-C stops the flight at whatever stage it is (the next test starts a new one)."""
+    ensure_running(fl)
+    out = fl.out
+    assert fl.stop() == 0
+    assert (out / "companion.npz").exists()  # the companion saved its record on the way

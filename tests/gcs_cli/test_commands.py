@@ -9,8 +9,17 @@ WHEN gcs reads the status, refuses what the vehicle refuses, sets parameters, ta
 THEN every command exits 0 with the state it waited for, a refusal exits 1 with the
      vehicle's reason, the vehicle's own LOCAL_POSITION_NED (read by an independent
      listener) and the sim's truth in the autopilot's tlog show each step was flown.
+
+The tests share the module's `sitl up`, but each brings it to what it needs first: a
+vehicle that has not flown (``ensure_fresh``: a new `sitl up` if this one has), on the
+ground, disarmed and armable with no mission (``ensure_on_ground``: every flight ends so,
+and a failed one marks the SITL broken, so the next test starts a new one), or both
+flights flown on it before the SITL is stopped for its truth (``ensure_flown``). So each
+test runs alone (``pytest -k``) and in any order (pytest-randomly); in file order the
+module starts one `sitl up`.
 """
 
+import contextlib
 import json
 import math
 import os
@@ -27,11 +36,12 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from gcs_cli import plan  # noqa: E402
-from tests.sitl.sitl_up import start_up  # noqa: E402
+from tests.sitl.sitl_up import start_up, until  # noqa: E402
 from wire import vio as protocol  # noqa: E402
 from wire.px4_modes import mode_name  # noqa: E402
 
 M = mavutil.mavlink
+RTL_ALT_M = 2.0  # RTL_RETURN_ALT set by gcs (the default is 3 m)
 
 
 class Listener:
@@ -209,22 +219,97 @@ class FakeCompanion:
         self.sock.close()
 
 
+class Sitl:
+    """The module's `sitl up --isolated --speed 1` and its listener, started again when a
+    test needs what this one is past: ``flown`` names the flights flown on it,
+    ``touched`` says whether anything but reads and parameters happened (a flight, a
+    companion), ``broken`` that a step failed with the vehicle in no known state."""
+
+    def __init__(self, tmp_path_factory):
+        self._factory = tmp_path_factory
+        self.proc = self.ports = self.listener = None
+        self.out = None
+        self.flown = set()
+        self.touched = self.broken = False
+
+    def start(self):
+        self.stop()
+        self.out = self._factory.mktemp("gcs_sitl")
+        self.proc, self.ports = start_up(self.out, speed=1.0)
+        self.listener = Listener(self.ports.gcs_bind)
+        self.flown, self.touched, self.broken = set(), False, False
+
+    def stop(self):
+        """Ctrl-C the SITL (after closing the listener); its exit status, None if none."""
+        if self.listener is not None:
+            self.listener.close()
+            self.listener = None
+        if self.proc is None:
+            return None
+        proc, self.proc = self.proc, None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.communicate(timeout=30)
+        return proc.returncode
+
+    @property
+    def running(self):
+        return self.proc is not None and self.proc.poll() is None
+
+
 @pytest.fixture(scope="module")
 def sitl(tmp_path_factory):
-    out = tmp_path_factory.mktemp("gcs_sitl")
-    proc, ports = start_up(out, speed=1.0)
-    listener = Listener(ports.gcs_bind)
-    state = {"proc": proc, "ports": ports, "out": out, "listener": listener}
-    yield state
-    listener.close()
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        proc.communicate(timeout=30)
+    s = Sitl(tmp_path_factory)
+    yield s
+    s.stop()
+
+
+@contextlib.contextmanager
+def acting(sitl):
+    """A step that moves the vehicle or talks as its companion: if it fails, the vehicle
+    is in no known state (the next test starts a new SITL)."""
+    sitl.touched = True
+    try:
+        yield
+    except BaseException:
+        sitl.broken = True
+        raise
+
+
+def ensure_running(sitl):
+    if not sitl.running or sitl.broken:
+        sitl.start()
+
+
+def ensure_fresh(sitl):
+    """A SITL on which nothing has flown nor any companion talked yet."""
+    ensure_running(sitl)
+    if sitl.touched:
+        sitl.start()
+
+
+def wait_armable(sitl, timeout_s=60.0):
+    """Poll `gcs status` until the vehicle is armable (the attitude estimate converges a
+    few seconds after start); the last status."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = ok(sitl, "status")
+        if st["health"]["armable"] or time.monotonic() > deadline:
+            return st
+        time.sleep(0.5)
+
+
+def ensure_on_ground(sitl):
+    """Disarmed on the ground, armable, with no mission (how every flight ends)."""
+    ensure_running(sitl)
+    st = wait_armable(sitl)
+    assert st["health"]["armable"] and not st["armed"], f"not ready to fly: {st}"
+    until(lambda: sitl.listener.position() is not None, 10, "the listener's first position")
 
 
 def gcs(sitl, *args, timeout=200):
     """Run `gcs --json ...` on the GCS link; (exit status, the JSON it printed)."""
-    url = f"udpin://127.0.0.1:{sitl['ports'].gcs_remote}"
+    url = f"udpin://127.0.0.1:{sitl.ports.gcs_remote}"
     r = subprocess.run([sys.executable, "-m", "gcs_cli", "--connect", url, "--json", *args],
                        capture_output=True, text=True, timeout=timeout)
     assert "Traceback" not in r.stderr, r.stderr
@@ -248,12 +333,8 @@ def refused(sitl, *args):
 
 
 def test_status_on_the_ground_until_armable(sitl):
-    deadline = time.monotonic() + 60
-    while True:  # the attitude estimate converges a few seconds after start
-        st = ok(sitl, "status")
-        if st["health"]["armable"] or time.monotonic() > deadline:
-            break
-        time.sleep(0.5)
+    ensure_fresh(sitl)
+    st = wait_armable(sitl)
     assert st["health"] == {"attitude_ok": True, "local_position_ok": True, "armable": True,
                             "unhealthy": []}
     assert (st["mode"], st["armed"], st["landed"]) == ("POSCTL", False, "on ground")
@@ -264,6 +345,7 @@ def test_status_on_the_ground_until_armable(sitl):
 
 
 def test_refusals_exit_1_with_the_vehicles_reason(sitl):
+    ensure_on_ground(sitl)
     out = refused(sitl, "takeoff", "--alt", "1.5")
     assert out["result"] == "denied" and out["reason"] == "Takeoff denied: disarmed"
     assert "take-off refused (DENIED)" in out["error"]
@@ -281,18 +363,26 @@ def test_refusals_exit_1_with_the_vehicles_reason(sitl):
 
 
 def test_param_set_get_and_list(sitl):
+    ensure_running(sitl)
     assert ok(sitl, "param", "get", "CA_ROTOR_COUNT")["value"] == 4  # a bytewise integer
     assert ok(sitl, "param", "set", "MPC_XY_VEL_P", "5.5")["value"] == pytest.approx(5.5)
     assert ok(sitl, "param", "get", "MPC_XY_VEL_P")["value"] == pytest.approx(5.5)
     assert ok(sitl, "param", "set", "MPC_XY_VEL_P", "5")["value"] == 5.0
-    # RTL climbs to 2 m instead of the default 3 m: the truth check below sees it
-    assert ok(sitl, "param", "set", "RTL_RETURN_ALT", "2.0")["value"] == 2.0
+    # RTL climbs to 2 m instead of the default 3 m: the truth check sees it (the mission
+    # flight sets it too, so that it holds whichever test ran first)
+    assert ok(sitl, "param", "set", "RTL_RETURN_ALT", str(RTL_ALT_M))["value"] == RTL_ALT_M
     params = ok(sitl, "param", "list")["params"]
-    assert len(params) > 50 and params["RTL_RETURN_ALT"] == 2.0 and params["MAV_SYS_ID"] == 1
+    assert len(params) > 50 and params["RTL_RETURN_ALT"] == RTL_ALT_M and params["MAV_SYS_ID"] == 1
 
 
 def test_vslam_and_companion_waypoints_through_the_autopilots_forwarding(sitl, tmp_path):
-    fake = FakeCompanion(sitl["ports"].onboard_bind)
+    ensure_running(sitl)
+    with acting(sitl):
+        talk_as_the_companion(sitl, tmp_path)
+
+
+def talk_as_the_companion(sitl, tmp_path):
+    fake = FakeCompanion(sitl.ports.onboard_bind)
     try:
         st = ok(sitl, "vslam", "status")
         assert (st["state"], st["quality"]) == ("not_initialised", "not initialised")
@@ -335,8 +425,17 @@ def square_plan(home, alt_rel_m):
 
 
 def test_flight_arm_takeoff_mode_goto_mission_rtl(sitl, tmp_path):
-    lis = sitl["listener"]
+    ensure_on_ground(sitl)
+    with acting(sitl):
+        fly_the_mission(sitl, tmp_path)
+
+
+def fly_the_mission(sitl, tmp_path):
+    """Arm, take off, disarm refused, modes, go-to, a four-waypoint plan recorded to a
+    .tlog, RTL at RTL_RETURN_ALT (set here too: the truth check needs it)."""
+    lis = sitl.listener
     home = lis.wait_home()
+    assert ok(sitl, "param", "set", "RTL_RETURN_ALT", str(RTL_ALT_M))["value"] == RTL_ALT_M
     out = ok(sitl, "arm")
     assert out["armed"] and lis.wait_armed(True)
     ground_d = lis.position()[2]
@@ -366,7 +465,7 @@ def test_flight_arm_takeoff_mode_goto_mission_rtl(sitl, tmp_path):
             (a.x, a.y, a.z, a.param1, a.param2), abs=1e-7)
     tlog = tmp_path / "mission.tlog"
     rec = subprocess.Popen([sys.executable, "-m", "gcs_cli", "--connect",
-                            f"udpout://127.0.0.1:{sitl['ports'].gcs_bind}", "--json", "record",
+                            f"udpout://127.0.0.1:{sitl.ports.gcs_bind}", "--json", "record",
                             str(tlog), "--duration", "60"], stdout=subprocess.PIPE, text=True)
     mark = lis.mark()
     out = ok(sitl, "waypoints", "start", "--wait", "--timeout", "120")
@@ -392,10 +491,18 @@ def test_flight_arm_takeoff_mode_goto_mission_rtl(sitl, tmp_path):
     assert lis.wait_armed(False)
     n, e, d = lis.position()
     assert math.hypot(n, e) < 0.25 and d == pytest.approx(ground_d, abs=0.1)
+    sitl.flown.add("mission")
 
 
 def test_second_flight_takeoff_to_the_default_height_and_land(sitl):
-    ground_d = sitl["listener"].position()[2]
+    ensure_on_ground(sitl)
+    with acting(sitl):
+        fly_the_second_flight(sitl)
+
+
+def fly_the_second_flight(sitl):
+    """Arm, take off to MIS_TAKEOFF_ALT, land."""
+    ground_d = sitl.listener.position()[2]
     ok(sitl, "arm")
     out = ok(sitl, "takeoff")  # MIS_TAKEOFF_ALT (1.4 m)
     # within gcs's 5 cm acceptance of its own ground reference; the test's reference is
@@ -404,17 +511,30 @@ def test_second_flight_takeoff_to_the_default_height_and_land(sitl):
     out = ok(sitl, "land")
     assert out["summary"] == "landed and disarmed" and not out["armed"]
     assert out["position_ned_m"][2] == pytest.approx(ground_d, abs=0.1)
+    sitl.flown.add("second")
 
 
-def test_the_sims_truth_shows_the_flights(sitl):
-    """Stop the SITL; the truth it fed the autopilot (HIL_STATE_QUATERNION in the tlog)."""
-    proc = sitl["proc"]
-    sitl["listener"].close()
-    proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=30)
-    assert proc.returncode == 0
-    home = sitl["listener"].home
-    log = mavutil.mavlink_connection(str(sitl["out"] / "flight.tlog"))
+def ensure_flown(sitl, tmp_path):
+    """Both flights flown on the running SITL (the ones not flown yet are flown now)."""
+    ensure_running(sitl)
+    if "mission" not in sitl.flown:
+        ensure_on_ground(sitl)
+        with acting(sitl):
+            fly_the_mission(sitl, tmp_path)
+    if "second" not in sitl.flown:
+        ensure_on_ground(sitl)
+        with acting(sitl):
+            fly_the_second_flight(sitl)
+
+
+def test_the_sims_truth_shows_the_flights(sitl, tmp_path):
+    """Stop the SITL after both flights; the truth it fed the autopilot
+    (HIL_STATE_QUATERNION in the tlog). The next test that needs a SITL starts a new one."""
+    ensure_flown(sitl, tmp_path)
+    home = sitl.listener.wait_home()
+    out = sitl.out
+    assert sitl.stop() == 0
+    log = mavutil.mavlink_connection(str(out / "flight.tlog"))
     ne, alts = [], []
     while (m := log.recv_match(type="HIL_STATE_QUATERNION")) is not None:
         ne.append(plan.local_of(m.lat * 1e-7, m.lon * 1e-7, home))
