@@ -8,8 +8,11 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MAVLINK20=1
 
-# The source stays in /app: the services run from there (airframes/, scenarios/, cameras/
-# and docker/autopilot_params.json are read relative to it).
+# `pip install .` installs the packages with their data (airframes and scenarios inside
+# sim, the JSON Schemas in wire, the default camera in vision), so `sitl run --scenario
+# scenarios/hover_indoor.json` works from any directory. The source also stays in /app, the
+# services' working directory: compose.yaml's commands name cameras/downward_fov150.json and
+# docker/autopilot_params.json relative to it.
 WORKDIR /app
 COPY . /app
 RUN pip install . \

@@ -28,7 +28,9 @@ DOCKER = ROOT / "docker"
 COMPOSE = yaml.safe_load((DOCKER / "compose.yaml").read_text())
 SERVICES = COMPOSE["services"]
 OURS = [name for name, svc in SERVICES.items() if svc.get("image", "").startswith("monoflight")]
-SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
+SCRIPTS = PYPROJECT["project"]["scripts"]
+PACKAGES = PYPROJECT["tool"]["setuptools"]["packages"]
 
 
 class _Parsed(Exception):
@@ -115,6 +117,30 @@ def test_one_image_from_python_slim_runs_every_service_but_the_router():
 def test_each_command_is_a_real_entry_point_that_accepts_its_flags(service, monkeypatch):
     ns = parse(service, monkeypatch)
     assert isinstance(ns, argparse.Namespace)
+
+
+@pytest.mark.parametrize("service", OURS)
+def test_each_command_starts_a_module_the_image_installs(service):
+    """`pip install .` (the image) installs only the packages pyproject.toml lists: the
+    module a service starts (`python -m MOD`, or a console script's module) is in one of
+    them, and so is the module its entry point takes main() from."""
+    argv = SERVICES[service]["command"]
+    started = argv[2] if argv[:2] == ["python", "-m"] else SCRIPTS[argv[0]].split(":")[0]
+    for mod in (started, entry_module(argv)[0]):
+        assert mod.split(".")[0] in PACKAGES, f"{service}: {mod} is in no shipped package"
+
+
+def test_the_console_scripts_and_python_m_modules_the_readme_names_exist():
+    """`sitl` and `gcs` (console scripts) and every `python -m` process of the README's
+    table resolve to a main() in a shipped package."""
+    for script, target in SCRIPTS.items():
+        mod, func = target.split(":")
+        assert mod.split(".")[0] in PACKAGES, script
+        assert callable(getattr(importlib.import_module(mod), func)), target
+    for mod in ("sim", "autopilot_shim", "companion", "sitl.mocap"):
+        modname, _ = entry_module(["python", "-m", mod])
+        assert callable(importlib.import_module(modname).main), mod
+        assert mod.split(".")[0] in PACKAGES
 
 
 def test_hosts_named_in_flags_are_services_that_start_first():
