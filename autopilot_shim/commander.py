@@ -289,6 +289,15 @@ class Commander:
         return Outcome(Result.UNSUPPORTED, f"AUTO sub mode {sub} not supported")
 
     # -- mission ----------------------------------------------------------------------
+    def set_mission(self, legs: list[Any]) -> None:
+        """A new mission (mission.Leg items, in order), flown from its first leg."""
+        self.mission = legs
+        self.mission_idx = 0
+
+    def set_current_item(self, idx: int) -> None:
+        """The leg a mission (re)starts from or continues with (MISSION_SET_CURRENT)."""
+        self.mission_idx = idx
+
     def start_mission(self, est: EstimateStatus) -> Outcome:
         """AUTO.MISSION from the current item (take-off first when on the ground). The speed
         limits are those of the DO_CHANGE_SPEED items before that item (PX4 replays them
@@ -585,8 +594,9 @@ class Commander:
         self._touchdown_s = 0.0
         self.events.append("Landing")
 
-    def hold(self, pos_ned_m: Vec3) -> Outcome:
-        """Hold (AUTO.LOITER) at ``pos_ned_m``; NaN components keep the current command."""
+    def hold(self, pos_ned_m: Vec3, yaw_rad: float = NAN) -> Outcome:
+        """Hold (AUTO.LOITER) at ``pos_ned_m``; NaN components keep the current command.
+        ``yaw_rad`` [rad]: the heading to hold (NaN: kept)."""
         if not self.armed or self.landed:
             return Outcome(Result.DENIED, "Hold denied: not flying")
         c = self.pos_cmd_ned_m
@@ -594,6 +604,8 @@ class Commander:
             c[i] if math.isnan(pos_ned_m[i]) else pos_ned_m[i] for i in range(3))
         self.main_mode, self.sub_mode = MainMode.AUTO, AutoSubMode.LOITER
         self._failsafe_hold_s = -1.0
+        if not math.isnan(yaw_rad):
+            self.yaw_sp_rad = yaw_rad
         return Outcome(Result.ACCEPTED)
 
     # -- time ------------------------------------------------------------------------

@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 
 from autopilot_shim.commander import AttitudeTarget, OffboardSetpoint, Outcome, Result
 from autopilot_shim.flight import FlightCore, SensorInput
-from autopilot_shim.geofence import FenceCheck, Geofence, GeofenceParams
-from autopilot_shim.mission import MissionItem, MissionServer, to_targets
-from autopilot_shim.param_protocol import ParamServer, ParamValue, clean_id
-from autopilot_shim.params import PARAMS, ParamError, ParamStore, load_params
+from autopilot_shim.mission import MissionItem, MissionServer
+from autopilot_shim.param_protocol import ParamServer, ParamValue
+from autopilot_shim.params import ParamError, load_params
+from autopilot_shim.policy import CommandPolicy
 from autopilot_shim.quat import quat_yaw
 from autopilot_shim.telemetry import GCS_RATES_HZ, ONBOARD_RATES_HZ, StreamSet, Telemetry
 from wire.mav import FORCE_DISARM_MAGIC, Encoder, FastCodec, Parser, TlogWriter, mavlink
@@ -238,6 +238,7 @@ class ShimDaemon:
         self._pending: bytes | None = self._actuators()
         self.hil_parser = Parser()
         self.param_server = ParamServer(p)
+        self.policy = CommandPolicy(core.commander, p)
         self.missions = MissionServer(self.sysid, self.compid, item_check=self._fence_item)
         for ln in self.links:
             ln.streams.set_interval(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1_000_000)
@@ -429,13 +430,11 @@ class ShimDaemon:
             if sp is None:
                 self.setpoints_rejected += 1
                 return
-            fence = self.geofence().check(sp.pos_ned_m)
+            fence = self.policy.offboard_input(sp)
             if not fence.inside:
                 self.geofence_rejected += 1  # ignored: the last good setpoint stays
                 self._security_text("geofence", self.geofence_rejected,
                                     f"{fence.reason}: setpoint ignored")
-                return
-            self.core.commander.offboard_input(sp)
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
             if m.tc1 == 0:  # a request: answer with our clock (sim time, ns)
                 self.send(mavlink.MAVLink_timesync_message(self.time_usec * 1000, m.ts1), link)
@@ -464,16 +463,12 @@ class ShimDaemon:
             out = srv.on_clear_all(mtype, peer)
         elif mid == mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT:
             out = srv.set_current(int(m.seq))
-            self.core.commander.mission_idx = srv.current
+            self.core.commander.set_current_item(srv.current)
         else:  # MISSION_ACK from a ground station closing a download
             out = []
         if srv.changed:
             srv.changed = False
-            p = self.core.params
-            cmd = self.core.commander
-            cmd.mission = to_targets(srv.items, (p["NAV_HOME_LAT"], p["NAV_HOME_LON"],
-                                                 p["NAV_HOME_ALT"]), p["NAV_ACC_RAD"])
-            cmd.mission_idx = 0
+            self.policy.load_mission(srv.items)
         return out
 
     def _param_value(self, v: ParamValue, link: UdpLink | None) -> None:
@@ -494,21 +489,10 @@ class ShimDaemon:
             else:
                 self._param_value(got, link)
         else:
-            name = clean_id(m.param_id)
-            if self.core.commander.armed and name.startswith("CA_") and name in PARAMS:
-                got, why = srv.value(name), "Param refused: rotor geometry is fixed while armed"
-            else:
-                old = self.core.params[name] if name in PARAMS else math.nan
-                got, why = srv.set(m.param_id, float(m.param_value), int(m.param_type))
-                if got is not None and not why:
-                    try:
-                        self.core.apply_params()
-                    except ValueError as exc:
-                        # in range, but not a vehicle that flies (fuzzing found a rotor
-                        # thrust that the mixer cannot use): refused, the old value kept
-                        self.core.params.set(name, old)
-                        self.core.apply_params()
-                        got, why = srv.value(name), f"Param refused: {exc}"[:50]
+            # in range but not a vehicle that flies (fuzzing found a rotor thrust that the
+            # mixer cannot use): refused by the policy, the old value kept
+            got, why = self.policy.set_param(srv, m.param_id, float(m.param_value),
+                                             int(m.param_type), self.core.apply_params)
             if got is not None:
                 # PX4 answers every PARAM_SET on every link, with the old value if refused.
                 self._param_value(got, None)
@@ -531,14 +515,7 @@ class ShimDaemon:
             force = math.isfinite(m.param2) and round(m.param2) == FORCE_DISARM_MAGIC
             return cmd.disarm(force=force)
         if c == mavlink.MAV_CMD_NAV_TAKEOFF:
-            alt = m.param7 if mid_is_long(m) else m.z
-            home_alt = core.params["NAV_HOME_ALT"]
-            rel = (alt - home_alt) if math.isfinite(alt) else math.nan
-            climb = rel if math.isfinite(rel) else core.params["MIS_TAKEOFF_ALT"]
-            fence = self.geofence().check((math.nan, math.nan, cmd.home_ned_m[2] - climb))
-            if not fence.inside:
-                return Outcome(Result.DENIED, f"Takeoff denied: {fence.reason}")
-            return cmd.takeoff(core.status(), rel)
+            return self.policy.takeoff(core.status(), m.param7 if mid_is_long(m) else m.z)
         if c == mavlink.MAV_CMD_NAV_LAND:
             return cmd.land()
         if c == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -546,26 +523,17 @@ class ShimDaemon:
         if c == mavlink.MAV_CMD_DO_REPOSITION:
             return self.reposition(m)
         if c == mavlink.MAV_CMD_MISSION_START:
-            fenced = self._mission_fence()
-            if not fenced.inside:
-                return Outcome(Result.DENIED, f"Mission denied: {fenced.reason}")
-            if m.param1 >= 0 and int(m.param1) < len(cmd.mission):
-                cmd.mission_idx = int(m.param1)
-            return cmd.start_mission(core.status())
+            return self.policy.start_mission(core.status(), m.param1)
         if c == mavlink.MAV_CMD_DO_CHANGE_SPEED:
             return cmd.change_speed(float(m.param1), float(m.param2))
         if c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
             self.missions.set_current(int(m.param1))
-            cmd.mission_idx = self.missions.current
+            cmd.set_current_item(self.missions.current)
             return Outcome(Result.ACCEPTED)
         if c == mavlink.MAV_CMD_DO_SET_MODE:
             if not int(m.param1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return Outcome(Result.UNSUPPORTED, "Only PX4 custom modes are supported")
-            if (int(m.param2), int(m.param3)) == (4, 4):  # AUTO.MISSION: fence its legs
-                fenced = self._mission_fence()
-                if not fenced.inside:
-                    return Outcome(Result.DENIED, f"Mission denied: {fenced.reason}")
-            return cmd.set_mode(int(m.param2), int(m.param3), core.status())
+            return self.policy.set_mode(int(m.param2), int(m.param3), core.status())
         if c == mavlink.MAV_CMD_REQUEST_MESSAGE:
             return self.request_message(int(m.param1), link)
         if c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -583,60 +551,29 @@ class ShimDaemon:
         return Outcome(Result.UNSUPPORTED, f"Command {c} not supported")
 
     def reposition(self, m: mavlink.MAVLink_message) -> Outcome:
-        """MAV_CMD_DO_REPOSITION: hold (AUTO.LOITER) at a global position; NaN keeps a
-        coordinate, as PX4 does."""
-        cmd = self.core.commander
-        if not cmd.armed or cmd.landed:
-            return Outcome(Result.TEMPORARILY_REJECTED, "Reposition denied: not flying")
+        """MAV_CMD_DO_REPOSITION: the global position (COMMAND_LONG param5-7, COMMAND_INT
+        x, y [degE7; 0 not set], z; NaN keeps a coordinate, as PX4 does) in local NED, to
+        the policy with the heading param4 [deg]."""
         if mid_is_long(m):
             lat, lon, alt = float(m.param5), float(m.param6), float(m.param7)
         else:
             lat = m.x * 1e-7 if m.x != 0 else math.nan
             lon = m.y * 1e-7 if m.y != 0 else math.nan
             alt = float(m.z)
-        here = self.core.estimate()[0]
         tgt = self.telemetry.local_of(lat if math.isfinite(lat) else math.nan,
                                       lon if math.isfinite(lon) else math.nan,
                                       alt if math.isfinite(alt) else math.nan)
-        if any(math.isfinite(v) and abs(v) > 10_000.0 for v in tgt):
-            return Outcome(Result.DENIED, "Reposition denied: target too far from home")
-        fence = self.geofence().check(tgt)
-        if not fence.inside:
-            return Outcome(Result.DENIED, f"Reposition denied: {fence.reason}")
-        out = cmd.hold((here[0] if math.isnan(tgt[0]) else tgt[0],
-                        here[1] if math.isnan(tgt[1]) else tgt[1],
-                        here[2] if math.isnan(tgt[2]) else tgt[2]))
-        if out.ok and math.isfinite(m.param4):
-            cmd.yaw_sp_rad = math.remainder(math.radians(float(m.param4)), 2 * math.pi)  # deg
-        return out
+        return self.policy.reposition(self.core.status(), tgt, float(m.param4))
 
     # -- geofence (issue 8) --------------------------------------------------------------
-    def geofence(self) -> Geofence:
-        """The geofence of the current parameters about the commander's home."""
-        return geofence_of(self.core.params, self.core.commander.home_ned_m)
-
-    def _mission_legs_home(self) -> tuple[float, float, float]:
-        p = self.core.params
-        return p["NAV_HOME_LAT"], p["NAV_HOME_LON"], p["NAV_HOME_ALT"]
-
     def _fence_item(self, item: MissionItem) -> int:
         """MissionServer's extra check of an uploaded item: MAV_MISSION_DENIED (with a
         STATUSTEXT saying why) when its target is outside the geofence."""
-        leg = to_targets([item], self._mission_legs_home(), 1.0)[0]
-        fence = self.geofence().check(leg.target_ned_m)
+        fence = self.policy.check_item(item)
         if fence.inside:
             return int(mavlink.MAV_MISSION_ACCEPTED)
-        self.statustext(f"Mission item {item.seq}: {fence.reason}"[:50], severity=4)
+        self.statustext(fence.reason[:50], severity=4)
         return int(mavlink.MAV_MISSION_DENIED)
-
-    def _mission_fence(self) -> FenceCheck:
-        """The stored mission against the fence now (home may have moved at arming)."""
-        fence = self.geofence()
-        for leg in self.core.commander.mission:
-            got = fence.check(leg.target_ned_m)
-            if not got.inside:
-                return FenceCheck(False, f"item {leg.seq}: {got.reason}")
-        return FenceCheck(True)
 
     def _security_text(self, kind: str, count: int, text: str) -> None:
         """A WARNING STATUSTEXT about refused input, at most one per kind per
@@ -880,12 +817,6 @@ MISSION_MSGS = {
     mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
     mavlink.MAVLINK_MSG_ID_MISSION_ACK,
 }
-
-
-def geofence_of(params: ParamStore, home_ned_m: tuple[float, float, float]) -> Geofence:
-    """The geofence of ``GF_MAX_HOR_DIST`` / ``GF_MAX_VER_DIST`` [m] about ``home_ned_m``."""
-    return Geofence(GeofenceParams(params["GF_MAX_HOR_DIST"], params["GF_MAX_VER_DIST"]),
-                    home_ned_m)
 
 
 def attitude_target(m: mavlink.MAVLink_message, now_usec: int) -> AttitudeTarget | None:
