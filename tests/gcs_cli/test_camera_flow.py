@@ -193,7 +193,6 @@ class Flight:
         self.tail = TlogTail(Path("/nonexistent"))
         self.stage = "stopped"
         self.notes: dict[str, Any] = {}
-        self.starts = 0  # how many `sitl up` this module started
 
     def start(self) -> None:
         """A new `sitl up --vision camera --isolated --speed 0` (the old one stopped)."""
@@ -205,7 +204,6 @@ class Flight:
         self.gcs_remote, self.zenoh = ports.gcs_remote, ports.zenoh
         self.tail = TlogTail(self.out / "flight.tlog")
         self.stage, self.notes = "fresh", {}
-        self.starts += 1
 
     def stop(self) -> int | None:
         """Ctrl-C the running `sitl up`; its exit status (None if none ran)."""
@@ -257,12 +255,9 @@ def ensure(fl: Flight, stage: str) -> None:
         fl.stage = nxt
 
 
-def gcs(fl: Flight, *args: str) -> tuple[int, dict[str, Any]]:
-    """`gcs --connect udpin://127.0.0.1:<GCS port> --json ARGS` in this process."""
-    return sitl_up.gcs_json(fl.gcs_remote, *args)
-
-
 def ok(fl: Flight, *args: str) -> dict[str, Any]:
+    """`gcs --connect udpin://127.0.0.1:<GCS port> --json ARGS` in this process; must
+    succeed."""
     return sitl_up.gcs_ok(fl.gcs_remote, *args)
 
 
@@ -429,6 +424,53 @@ def vslam_reset_in_flight(fl: Flight) -> None:
     fl.notes["offset"] = off  # the new map's frame in the truth, for the return home
 
 
+def fly_the_square(fl: Flight, tmp_path: Path) -> None:
+    """At the vision stage: a QGroundControl .plan of four waypoints to the companion,
+    flown within the tuned limits; the vehicle ends over its first position."""
+    st = ok(fl, "status")
+    n0, e0, _ = st["position_ned_m"]
+    # a QGroundControl plan drawn around where the vehicle hovers (relative altitude); the
+    # home position as QGroundControl has it: in the .plan gcs writes on a download
+    got = tmp_path / "autopilot.plan"
+    assert ok(fl, "waypoints", "download", str(got))["count"] == 0  # the autopilot's: empty
+    home = plan.load(got).home
+    assert home is not None, "the downloaded .plan has no home position"
+    corners = [(n0 + SQUARE_M, e0), (n0 + SQUARE_M, e0 + SQUARE_M), (n0, e0 + SQUARE_M),
+               (n0, e0)]
+    items = []
+    for n, e in corners:
+        lat, lon = plan.global_of(n, e, home)
+        items.append(plan.Item(plan.MAV_CMD_NAV_WAYPOINT, plan.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                               0.5, 0.15, 0.0, math.nan, lat, lon, HOVER_M))
+    src = tmp_path / "square.plan"
+    plan.save(src, plan.Plan(tuple(items), home))
+    assert ok(fl, "waypoints", "upload", "--companion", str(src))["count"] == 4
+    down = ok(fl, "waypoints", "download", "--companion")["items"]
+    assert [(it["frame"], it["command"]) for it in down] == [(MAV_FRAME_LOCAL_NED, 16)] * 4
+    for it, (n, e) in zip(down, corners, strict=True):
+        assert (it["x"], it["y"], it["z"], it["param1"]) == pytest.approx(
+            (n, e, -HOVER_M, 0.5), abs=2e-4)
+    assert ok(fl, "waypoints", "download")["count"] == 0  # the autopilot's: still empty
+    t0 = fl.tail.advance(0.0)
+    out = ok(fl, "waypoints", "start", "--companion", "--wait", "--timeout", "90")
+    assert out["reached"][-4:] == [0, 1, 2, 3] and out["count"] == 4
+    assert out["mode"] == "OFFBOARD"
+    t1 = fl.tail.advance()
+    tr = fl.tail.truth_between(t0, t1)
+    flown = tr[:, 1:3] - fl.notes["offset"]  # the truth in the VSLAM frame
+    for n, e in corners:
+        miss = np.min(np.hypot(flown[:, 0] - n, flown[:, 1] - e))
+        assert miss < 0.2, f"waypoint N {n:.2f} E {e:.2f}: the vehicle passed {miss:.2f} m off"
+    # MPC_XY_VEL_MAX bounds the reference; the vehicle follows it (0.5 m legs at the default
+    # limit and MPC_ACC_HOR_MAX would peak at 0.5 m/s)
+    ref = np.array([r for r in fl.tail.reference if t0 <= r[0] <= t1])
+    assert np.nanmax(np.hypot(ref[:, 1], ref[:, 2])) <= VEL_MAX_MPS + 0.02
+    speed = np.hypot(tr[:, 4], tr[:, 5])
+    assert 0.5 * VEL_MAX_MPS < speed.max() < 1.5 * VEL_MAX_MPS, f"{speed.max():.2f} m/s"
+    assert np.all(np.abs(tr[:, 3] - HOVER_M) < 0.25)
+    assert tr[:, 6].max() < TILT_MAX_DEG + 2.0
+
+
 # -- the tests ----------------------------------------------------------------------------
 def test_on_the_ground_the_companion_talks(fl):
     ensure(fl, "fresh")
@@ -491,50 +533,6 @@ def test_four_waypoints_from_a_plan_on_the_companion(fl, tmp_path):
     ensure(fl, "vision")
     with flying(fl):
         fly_the_square(fl, tmp_path)
-
-
-def fly_the_square(fl: Flight, tmp_path: Path) -> None:
-    st = ok(fl, "status")
-    n0, e0, _ = st["position_ned_m"]
-    # a QGroundControl plan drawn around where the vehicle hovers (relative altitude); the
-    # home position as QGroundControl has it: in the .plan gcs writes on a download
-    got = tmp_path / "autopilot.plan"
-    assert ok(fl, "waypoints", "download", str(got))["count"] == 0  # the autopilot's: empty
-    home = plan.load(got).home
-    corners = [(n0 + SQUARE_M, e0), (n0 + SQUARE_M, e0 + SQUARE_M), (n0, e0 + SQUARE_M),
-               (n0, e0)]
-    items = []
-    for n, e in corners:
-        lat, lon = plan.global_of(n, e, home)
-        items.append(plan.Item(plan.MAV_CMD_NAV_WAYPOINT, plan.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                               0.5, 0.15, 0.0, math.nan, lat, lon, HOVER_M))
-    src = tmp_path / "square.plan"
-    plan.save(src, plan.Plan(tuple(items), home))
-    assert ok(fl, "waypoints", "upload", "--companion", str(src))["count"] == 4
-    down = ok(fl, "waypoints", "download", "--companion")["items"]
-    assert [(it["frame"], it["command"]) for it in down] == [(MAV_FRAME_LOCAL_NED, 16)] * 4
-    for it, (n, e) in zip(down, corners, strict=True):
-        assert (it["x"], it["y"], it["z"], it["param1"]) == pytest.approx(
-            (n, e, -HOVER_M, 0.5), abs=2e-4)
-    assert ok(fl, "waypoints", "download")["count"] == 0  # the autopilot's: still empty
-    t0 = fl.tail.advance(0.0)
-    out = ok(fl, "waypoints", "start", "--companion", "--wait", "--timeout", "90")
-    assert out["reached"][-4:] == [0, 1, 2, 3] and out["count"] == 4
-    assert out["mode"] == "OFFBOARD"
-    t1 = fl.tail.advance()
-    tr = fl.tail.truth_between(t0, t1)
-    flown = tr[:, 1:3] - fl.notes["offset"]  # the truth in the VSLAM frame
-    for n, e in corners:
-        miss = np.min(np.hypot(flown[:, 0] - n, flown[:, 1] - e))
-        assert miss < 0.2, f"waypoint N {n:.2f} E {e:.2f}: the vehicle passed {miss:.2f} m off"
-    # MPC_XY_VEL_MAX bounds the reference; the vehicle follows it (0.5 m legs at the default
-    # limit and MPC_ACC_HOR_MAX would peak at 0.5 m/s)
-    ref = np.array([r for r in fl.tail.reference if t0 <= r[0] <= t1])
-    assert np.nanmax(np.hypot(ref[:, 1], ref[:, 2])) <= VEL_MAX_MPS + 0.02
-    speed = np.hypot(tr[:, 4], tr[:, 5])
-    assert 0.5 * VEL_MAX_MPS < speed.max() < 1.5 * VEL_MAX_MPS, f"{speed.max():.2f} m/s"
-    assert np.all(np.abs(tr[:, 3] - HOVER_M) < 0.25)
-    assert tr[:, 6].max() < TILT_MAX_DEG + 2.0
 
 
 def test_vslam_reset_in_flight(fl):

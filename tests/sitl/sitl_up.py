@@ -43,6 +43,7 @@ def start_up(out, speed=1.0):
     proc = subprocess.Popen([sys.executable, "-m", "sitl.launcher", "up", "--isolated",
                              "--speed", str(speed), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
     line = proc.stderr.readline()
     m = UP_LINE.search(line)
     if not m:
@@ -89,8 +90,8 @@ def start_up_logged(out: Path, *args: str, timeout_s: float = 120.0
         m = UP_LINE.search(text)
         if m:
             z = ZENOH_NOTE.search(text)
-            return proc, UpPorts(*(int(g) for g in m.groups()),
-                                 zenoh=int(z.group(1)) if z else None)
+            gb, gr, ob, orm = (int(g) for g in m.groups())
+            return proc, UpPorts(gb, gr, ob, orm, int(z.group(1)) if z else None)
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
             proc.wait()
