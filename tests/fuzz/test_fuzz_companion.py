@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -205,8 +206,21 @@ def test_the_onboard_link_input_never_breaks_the_companion(companion, fuzz_recor
     _check_companion(d)
 
 
-def test_the_companion_counted_the_bad_input(companion):
-    assert companion.mav.bad > 0  # logged by the daemon at exit ("bad packets N")
+def test_the_companion_counts_bad_input(companion):
+    """GIVEN the companion's onboard link WHEN a datagram of garbage and a frame with a
+    broken CRC arrive THEN the bad-packet count (logged at exit as "bad packets N") grows,
+    whatever the other tests sent before (it runs in any order)."""
+    d = companion
+    port = d.udp.getsockname()[1]
+    before = d.mav.bad
+    good = bytearray(pack(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 1, 1))
+    good[-1] ^= 0xFF  # the CRC no longer matches
+    for x in (b"\xfd" + bytes(range(40)), bytes(good)):
+        d.test_sender.sendto(x, ("127.0.0.1", port))
+    deadline = time.monotonic() + 5.0
+    while d.mav.bad <= before and time.monotonic() < deadline:
+        d.poll()
+    assert d.mav.bad > before
 
 
 @st.composite
