@@ -175,12 +175,18 @@ def packaged_data_file(ref: str | Path) -> Path | None:
     """The installed copy of a repository data file named ``ref`` relative to the
     repository (``airframes/pelican.json``, ``scenarios/hover_indoor.json``), read with
     :mod:`importlib.resources`; None when ``ref`` is not in a packaged directory or the
-    installation does not hold it (a source checkout keeps them at the top level)."""
+    installation does not hold it. A source checkout keeps them at its top level, beside
+    the package, and they are found there (an editable install does not map them)."""
     parts = Path(ref).parts
     if Path(ref).is_absolute() or len(parts) < 2 or parts[0] not in PACKAGED_DATA_DIRS:
         return None
     f = resources.files("sim").joinpath(*parts)
-    return Path(str(f)) if f.is_file() else None
+    if f.is_file():
+        return Path(str(f))
+    # an editable install (a source checkout, `pip install -e .`) maps sim/ to the
+    # checkout but not the data directories; they sit beside the package there
+    beside = Path(str(resources.files("sim"))).parent.joinpath(*parts)
+    return beside if beside.is_file() else None
 
 
 def resolve_data_file(ref: str | Path, base_dir: str | Path | None = None) -> Path:

@@ -63,9 +63,19 @@ def test_repository_paths_from_the_root_are_unchanged(monkeypatch):
     assert sc.airframe == "airframes/pelican.json"  # as written: the report's airframe
     assert resolve_data_file(sc.airframe) == Path("airframes/pelican.json")
     assert resolve_data_file(ROOT / "airframes/pelican.json") == ROOT / "airframes/pelican.json"
-    # a source checkout installs no copy inside sim/: the top-level files are the only ones
-    assert packaged_data_file("airframes/pelican.json") is None
+    # a source checkout installs no copy inside sim/: its top-level files are the ones found
+    assert packaged_data_file("airframes/pelican.json") == ROOT / "airframes/pelican.json"
     assert packaged_data_file("cameras/downward_fov150.json") is None  # vision ships that
+
+
+def test_a_source_checkout_finds_its_data_from_any_directory(tmp_path, monkeypatch):
+    """An editable install (`make`'s .venv) run from elsewhere: `sitl experiments` and a
+    scenario's `airframes/...` reference resolve to the checkout's files, as before the
+    data became package data."""
+    monkeypatch.chdir(tmp_path)
+    assert resolve_data_file("scenarios/hover_indoor.json") == ROOT / "scenarios/hover_indoor.json"
+    sc = load_scenario("scenarios/hover_indoor.json")
+    assert load_airframe(sc.airframe).mass_kg > 0
 
 
 def test_a_missing_file_fails_naming_it(tmp_path, monkeypatch):
