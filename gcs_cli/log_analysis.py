@@ -8,12 +8,16 @@ offset between the two, so messages without a time field (commands, heartbeats) 
 the same axis. In our SITL the boot clock is the sim clock, the clock of ``truth.npz`` and
 ``report.json``.
 
-Frames and units: positions local NED [m], heights up [m], times [s]. Ground truth comes
-from HIL_STATE_QUATERNION (lat/lon [degE7], alt [mm] MSL, velocity NED [cm/s]),
-converted to the local frame anchored at HOME_POSITION (or GPS_GLOBAL_ORIGIN, or the
-first sample). A latitude step of 1e-7 deg is 11 mm; to recover millimetres the
-quantised horizontal position is fused with the integrated velocity (complementary
-filter, :data:`TRUTH_FUSION_WINDOW_S`).
+Frames and units: positions local NED [m], heights up [m], times [s]. Ground truth is
+the simulator's float LOCAL_POSITION_NED (component 51, :mod:`wire.sim_truth`; PX4's
+``vehicle_local_position_groundtruth``) where the log has it. Otherwise it comes from
+HIL_STATE_QUATERNION (lat/lon [degE7], alt [mm] MSL, velocity NED [cm/s]), converted to
+the local frame anchored at HOME_POSITION (or GPS_GLOBAL_ORIGIN, or the first sample). A
+latitude step of 1e-7 deg is 11 mm; to recover millimetres the quantised horizontal
+position is fused with the integrated velocity (complementary filter,
+:data:`TRUTH_FUSION_WINDOW_S`), which leaves a few millimetres of drift in a hover. The
+attitude is HIL_STATE_QUATERNION's; the camera's true lever arm is the simulator's
+DEBUG_VECT ``CAM_ARM``.
 
 Every figure is computed by :mod:`gcs_cli.metrics`, as ``sitl/report.py`` computes
 ``report.json``'s; what the log cannot say is found in it:
@@ -34,7 +38,9 @@ Every figure is computed by :mod:`gcs_cli.metrics`, as ``sitl/report.py`` comput
   hover windows, each against the truth at or after its exposure stamp) before it is
   compared with the setpoints. A motion-capture flight's vision is in the truth's frame.
 - Scale: the true scale is the median over the hover windows of the map height over the
-  true height (:func:`gcs_cli.metrics.true_scale`); the tlog has no tracker height
+  camera's true height (:func:`gcs_cli.metrics.camera_height_up_m` from the truth, its
+  attitude and the logged lever arm; the body's height in a log without the arm)
+  (:func:`gcs_cli.metrics.true_scale`); the tlog has no tracker height
   ``h_v``, so the map height is the EKF's ``EKF_SCALE x EKF_HGT`` (its ``lambda p_z``,
   the filtered ``h_v``; see :mod:`gcs_cli.metrics`). The estimate is the last EKF_SCALE in
   the hover windows, the error ``100 |estimate / true - 1|``, all at the status samples
@@ -55,6 +61,7 @@ from gcs_cli.metrics import (
     RECOVERY_S,
     SETTLE_BAND_M,
     at_or_after,
+    camera_height_up_m,
     disturbance_response,
     frame_registration_m,
     hover_rms_m,
@@ -63,6 +70,7 @@ from gcs_cli.metrics import (
     true_scale,
     window_mask,
 )
+from wire.sim_truth import CAMERA_ARM_NAME, SIM_COMPID
 from wire.tlog import MsgTable, TlogColumns, TlogRecord, mavlink
 
 __all__ = [
@@ -91,6 +99,7 @@ WANTED_TYPES = (
     "STATUSTEXT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "HIL_STATE_QUATERNION",
     "LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_LOCAL_NED",
     "VISION_POSITION_ESTIMATE", "ODOMETRY", "NAMED_VALUE_FLOAT", "SCALED_PRESSURE",
+    "DEBUG_VECT",
 )
 #: The vision messages, in the order of preference when a log holds both (``--vision-msg
 #: both`` sends the same estimate in each): as :mod:`gcs_cli.vision_link`.
@@ -179,6 +188,11 @@ class FlightLog:
     pressure_hpa: Series | None  # SCALED_PRESSURE press_abs [hPa] (N, 1)
     events: tuple[Event, ...]
     setpoint_inputs_s: np.ndarray  # arrival times of commands and setpoints sent to it [s]
+    # ground truth attitude, body FRD to NED [w, x, y, z] (N, 4) (HIL_STATE_QUATERNION)
+    truth_q: Series | None = None
+    # the camera's true centre on the body [m, FRD] (the simulator's DEBUG_VECT CAM_ARM;
+    # None: not logged, the body's height is the camera's)
+    camera_arm_frd_m: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -374,7 +388,8 @@ def _vehicle(records: list[TlogRecord]) -> tuple[int, int]:
             votes[key] = votes.get(key, 0) + 1
     if not votes:
         for r in records:
-            if r.msg.get_type() in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED"):
+            if (r.msg.get_type() in ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED")
+                    and r.msg.get_srcComponent() != SIM_COMPID):  # the sim's truth is not it
                 key = (r.msg.get_srcSystem(), r.msg.get_srcComponent())
                 votes[key] = votes.get(key, 0) + 1
     if not votes:
@@ -474,13 +489,20 @@ def extract(records: Iterable[TlogRecord]) -> FlightLog:
     odo: list[tuple[float, ...]] = []
     named: dict[str, list[tuple[float, ...]]] = {}
     press: list[tuple[float, ...]] = []
+    sim_lp: list[tuple[float, ...]] = []
+    arm: tuple[float, float, float] | None = None
     for r in recs:
         m = r.msg
         t = m.get_type()
         src_sys, src_comp = m.get_srcSystem(), m.get_srcComponent()
         arr_s = (r.time_usec - off_us) * 1e-6
         own = src_sys == sysid and src_comp == compid
-        if t == "LOCAL_POSITION_NED" and own:
+        sim = src_sys == sysid and src_comp == SIM_COMPID
+        if t == "LOCAL_POSITION_NED" and sim and not own:
+            sim_lp.append((m.time_boot_ms * 1e-3, m.x, m.y, m.z, m.vx, m.vy, m.vz))
+        elif t == "DEBUG_VECT" and sim and m.name.rstrip("\x00") == CAMERA_ARM_NAME:
+            arm = (float(m.x), float(m.y), float(m.z))
+        elif t == "LOCAL_POSITION_NED" and own:
             tb = m.time_boot_ms * 1e-3
             lpos.append((tb, m.x, m.y, m.z))
             lvel.append((tb, m.vx, m.vy, m.vz))
@@ -491,7 +513,7 @@ def extract(records: Iterable[TlogRecord]) -> FlightLog:
             ra.append((tb, m.afx, m.afy, m.afz))
         elif t == "HIL_STATE_QUATERNION":
             hil.append((arr_s, m.time_usec * 1e-6, m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3,
-                        m.vx * 0.01, m.vy * 0.01, m.vz * 0.01))
+                        m.vx * 0.01, m.vy * 0.01, m.vz * 0.01, *m.attitude_quaternion))
         elif t == "VISION_POSITION_ESTIMATE" and src_sys == sysid:
             vis.append((arr_s, m.usec * 1e-6, m.x, m.y, m.z, float(m.reset_counter)))
         elif t == "ODOMETRY" and src_sys == sysid and not own:
@@ -505,7 +527,7 @@ def extract(records: Iterable[TlogRecord]) -> FlightLog:
     low = _low_rate(recs, sysid, compid, off_us)
     rec_s = np.array([(r.time_usec - off_us) * 1e-6 for r in recs] or [0.0])
     return _flight_log(sysid, compid, off_us, lpos, lvel, sp, rv, ra, hil, vis, odo, named,
-                       press, low, rec_s)
+                       press, low, rec_s, SimTruth(sim_lp, arm))
 
 
 def _column_vehicle(cols: TlogColumns) -> tuple[int, int]:
@@ -555,14 +577,29 @@ def extract_columns(cols: TlogColumns) -> FlightLog:
         sp = np.column_stack([tb] + [tab[k][m].astype(f8) for k in ("x", "y", "z")])
         rv = np.column_stack([tb] + [tab[k][m].astype(f8) for k in ("vx", "vy", "vz")])
         ra = np.column_stack([tb] + [tab[k][m].astype(f8) for k in ("afx", "afy", "afz")])
-    hil: Rows = np.zeros((0, 8))
+    hil: Rows = np.zeros((0, 12))
     tab = cols.get("HIL_STATE_QUATERNION")
     if tab is not None:
         hil = np.column_stack([
             (tab.time_usec - off_us) * 1e-6, tab["time_usec"].astype(f8) * 1e-6,
             tab["lat"].astype(f8) * 1e-7, tab["lon"].astype(f8) * 1e-7,
             tab["alt"].astype(f8) * 1e-3, tab["vx"].astype(f8) * 0.01,
-            tab["vy"].astype(f8) * 0.01, tab["vz"].astype(f8) * 0.01])
+            tab["vy"].astype(f8) * 0.01, tab["vz"].astype(f8) * 0.01,
+            tab["attitude_quaternion"].astype(f8).reshape(-1, 4)])
+    sim_lp: Rows = np.zeros((0, 7))
+    tab = cols.get("LOCAL_POSITION_NED")
+    if tab is not None and compid != SIM_COMPID:
+        m = (tab.src_system == sysid) & (tab.src_component == SIM_COMPID)
+        sim_lp = np.column_stack([tab["time_boot_ms"][m].astype(f8) * 1e-3] + [
+            tab[k][m].astype(f8) for k in ("x", "y", "z", "vx", "vy", "vz")])
+    arm: tuple[float, float, float] | None = None
+    tab = cols.get("DEBUG_VECT")
+    if tab is not None:
+        m = ((tab.src_system == sysid) & (tab.src_component == SIM_COMPID)
+             & (tab["name"] == CAMERA_ARM_NAME.encode()))
+        if m.any():
+            k = int(np.nonzero(m)[0][-1])
+            arm = (float(tab["x"][k]), float(tab["y"][k]), float(tab["z"][k]))
 
     def vision_rows(name: str, stamp: str, m: np.ndarray | None) -> Rows:
         t = cols.get(name)
@@ -604,7 +641,17 @@ def extract_columns(cols: TlogColumns) -> FlightLog:
     rec_s = (np.concatenate([t.time_usec for t in tabs]) - off_us) * 1e-6 if tabs \
         else np.array([0.0])
     return _flight_log(sysid, compid, off_us, lpos, lvel, sp, rv, ra, hil, vis, odo, named,
-                       press, low, rec_s)
+                       press, low, rec_s, SimTruth(sim_lp, arm))
+
+
+@dataclass(frozen=True)
+class SimTruth:
+    """What the simulator's own truth frames gave (:mod:`wire.sim_truth`): its float
+    LOCAL_POSITION_NED rows ``(t_s, x, y, z, vx, vy, vz)`` and the camera's true lever arm
+    [m, FRD] (None: not in the log)."""
+
+    local: Rows
+    camera_arm_frd_m: tuple[float, float, float] | None
 
 
 def _flight_log(sysid: int, compid: int, off_us: int, lpos: Rows, lvel: Rows, sp: Rows,
@@ -613,8 +660,10 @@ def _flight_log(sysid: int, compid: int, off_us: int, lpos: Rows, lvel: Rows, sp
                 low: tuple[list[Event], list[float], tuple[float, ...] | None,
                            tuple[float, ...] | None, list[tuple[float, int, int]],
                            list[tuple[float, int]]],
-                rec_s: np.ndarray) -> FlightLog:
-    """The :class:`FlightLog` from the rows of each series (lists of tuples or arrays)."""
+                rec_s: np.ndarray, sim: SimTruth | None = None) -> FlightLog:
+    """The :class:`FlightLog` from the rows of each series (lists of tuples or arrays).
+    The truth is the simulator's float LOCAL_POSITION_NED where the log has it, else
+    HIL_STATE_QUATERNION's quantised position (see the module docstring)."""
     events, inputs, home, origin, acks, cmds = low
     off = off_us * 1e-6
     for tc, cmd in cmds:
@@ -623,7 +672,7 @@ def _flight_log(sysid: int, compid: int, off_us: int, lpos: Rows, lvel: Rows, sp
         events.append(Event(tc, "command", cmd, res))
     events.sort(key=lambda e: e.t_s)
 
-    truth = truth_vel = None
+    truth = truth_vel = truth_q = None
     truth_origin = "none"
     if len(hil):
         h = np.array(hil, dtype=float)
@@ -658,6 +707,16 @@ def _flight_log(sysid: int, compid: int, off_us: int, lpos: Rows, lvel: Rows, sp
             truth_origin += ", fused with velocity"
         truth = Series(t_h, ned)
         truth_vel = Series(t_h, vel)
+        truth_q = Series(t_h, h[:, 8:12])
+    if sim is not None and len(sim.local):
+        a = np.array(sim.local, dtype=float)
+        order = np.argsort(a[:, 0], kind="stable")
+        _, first = np.unique(a[order, 0], return_index=True)
+        a = a[order][first]
+        truth = Series(a[:, 0], a[:, 1:4])
+        truth_vel = Series(a[:, 0], a[:, 4:7])
+        truth_origin = (f"the simulator's LOCAL_POSITION_NED (component {SIM_COMPID}, "
+                        "float; the world's local frame)")
 
     vision = None
     rows, source = (vis, VISION_TYPES[0]) if len(vis) else (odo, VISION_TYPES[1])
@@ -683,6 +742,8 @@ def _flight_log(sysid: int, compid: int, off_us: int, lpos: Rows, lvel: Rows, sp
         pressure_hpa=_series(press, 1),
         events=tuple(events),
         setpoint_inputs_s=np.array(sorted(inputs)),
+        truth_q=truth_q,
+        camera_arm_frd_m=sim.camera_arm_frd_m if sim is not None else None,
     )
 
 
@@ -977,13 +1038,17 @@ def _ekf(log: FlightLog, windows: list[tuple[float, float, str]]) -> dict[str, A
         out["true_scale_note"] = "no scale sample in a hover phase"
         return out
     lam = sc.v[:, 0]
-    h_true = -at_or_after(log.truth.t_s, log.truth.v[:, 2], t)
+    arm = log.camera_arm_frd_m or (0.0, 0.0, 0.0)
+    q = at_or_after(log.truth_q.t_s, log.truth_q.v, t) if log.truth_q is not None else None
+    h_true = camera_height_up_m(at_or_after(log.truth.t_s, log.truth.v, t), q, arm)
     map_height = lam * hg.at(t)[:, 0]
     lam_true = true_scale(map_height, h_true, in_hover)
     est = last_in(lam, np.isfinite(lam) & in_hover)
     out["true_scale"] = lam_true
     out["true_scale_method"] = ("median over the hover of the EKF's map height "
-                                "(EKF_SCALE x EKF_HGT) over the true height")
+                                "(EKF_SCALE x EKF_HGT) over the camera's true height")
+    out["camera_lever_arm_frd_m"] = (list(log.camera_arm_frd_m)
+                                     if log.camera_arm_frd_m is not None else None)
     out["scale_estimate"] = est
     out["scale_error_pct"] = scale_error_pct(est, lam_true)
     return out

@@ -57,7 +57,7 @@ __all__ = [
     "MIN_TRUE_HEIGHT_M", "SCALE_BAND", "Response", "rms", "window_mask", "hover_rms_m",
     "disturbance_response", "at_or_after", "frame_registration_m", "true_scale", "last_in",
     "scale_error_pct", "scale_convergence", "pressure_bias_true_m", "scale_rms_error_pct",
-    "time_in_s", "largest_step_m",
+    "time_in_s", "largest_step_m", "camera_height_up_m",
 ]
 
 AXES = ("x", "y", "z")
@@ -167,6 +167,23 @@ def frame_registration_m(pos_true_ned_m: np.ndarray, pos_vision_ned_m: np.ndarra
     if not mask.any():
         return np.zeros(3)
     return np.asarray((pos_true_ned_m[mask] - pos_vision_ned_m[mask]).mean(axis=0))
+
+
+def camera_height_up_m(pos_ned_m: np.ndarray, q_wxyz: np.ndarray | None,
+                       lever_arm_frd_m: tuple[float, float, float]) -> np.ndarray:
+    """The camera's true height [m, up] (N,) from the body's truth: position ``pos_ned_m``
+    (N, 3) [m, NED], attitude ``q_wxyz`` (N, 4) (body FRD to NED; None: level) and the
+    camera's true position on the body ``lever_arm_frd_m`` [m, FRD] (the realism profile's
+    drawn mounting, as the simulator draws it): ``-(p_d + (R r)_d)``."""
+    r = np.asarray(lever_arm_frd_m, dtype=float)
+    if q_wxyz is None or not np.any(r):
+        return -pos_ned_m[:, 2] - r[2]
+    w, x, y, z = (q_wxyz[:, i] for i in range(4))
+    n2 = w * w + x * x + y * y + z * z
+    # third row of R (body -> NED) times r, for a unit quaternion
+    down = (2.0 * (x * z - w * y) * r[0] + 2.0 * (y * z + w * x) * r[1]
+            + (w * w - x * x - y * y + z * z) * r[2]) / n2
+    return -(pos_ned_m[:, 2] + down)
 
 
 def true_scale(map_height: np.ndarray, true_height_m: np.ndarray, mask: np.ndarray) -> float:

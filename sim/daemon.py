@@ -43,6 +43,7 @@ import socket
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -57,6 +58,7 @@ from sim.scenario import Scenario, load_scenario
 from sim.simulation import Simulation
 from wire.config import ConfigError
 from wire.mav import Encoder, Parser, hil_codec, mavlink
+from wire.sim_truth import CAMERA_ARM_NAME, CAMERA_ARM_PERIOD_S, SIM_COMPID
 
 log = logging.getLogger("sim")
 
@@ -71,6 +73,53 @@ SPIN_BEFORE_BLOCK = 0
 SYNC_LATE_S = 0.25  # --speed > 0: a sync client's answer awaited this long [s wall], then late
 LATE_WARNINGS = 10  # the first late answers each warned of; then every LATE_WARN_EVERY-th
 LATE_WARN_EVERY = 100
+
+
+
+def hil_state_quaternion(t: Truth) -> mavlink.MAVLink_message:
+    """PX4's ground truth message of ``t`` (quantised as the message is)."""
+    v = t.vel_ned_mps
+    f = t.accel_ned_mps2
+    speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+
+    def cm(x: float) -> int:
+        return max(-32767, min(32767, int(round(x * 100))))
+
+    def mg(x: float) -> int:
+        return max(-32767, min(32767, int(round(x / 9.80665 * 1000))))
+
+    return mavlink.MAVLink_hil_state_quaternion_message(
+        t.time_usec, list(t.q_wxyz), t.rates_frd_rad_s[0], t.rates_frd_rad_s[1],
+        t.rates_frd_rad_s[2], int(round(t.lat_deg * 1e7)), int(round(t.lon_deg * 1e7)),
+        int(round(t.alt_msl_m * 1000)), cm(v[0]), cm(v[1]), cm(v[2]),
+        min(65535, int(speed * 100)), min(65535, int(speed * 100)),
+        mg(f[0]), mg(f[1]), mg(f[2]),
+    )
+
+
+class TruthSender:
+    """The simulator's ground truth of one vehicle on its HIL link (see
+    :mod:`wire.sim_truth`): HIL_STATE_QUATERNION, the float LOCAL_POSITION_NED beside it,
+    and the camera's true lever arm (DEBUG_VECT) once per :data:`CAMERA_ARM_PERIOD_S`."""
+
+    def __init__(self, enc: Encoder) -> None:
+        self.enc = enc
+        self._arm_next_usec = 0
+
+    def packets(self, t: Truth, camera_arm: Callable[[], tuple[float, float, float]]
+                ) -> bytes:
+        """The frames of ``t``; ``camera_arm`` gives the camera's true lever arm [m, FRD]
+        (a callable, asked only when it is due)."""
+        p, v = t.pos_ned_m, t.vel_ned_mps
+        out = self.enc.pack(hil_state_quaternion(t)) + self.enc.pack(
+            mavlink.MAVLink_local_position_ned_message(
+                t.time_usec // 1000, p[0], p[1], p[2], v[0], v[1], v[2]))
+        if t.time_usec >= self._arm_next_usec:
+            self._arm_next_usec = t.time_usec + int(CAMERA_ARM_PERIOD_S * 1e6)
+            x, y, z = camera_arm()
+            out += self.enc.pack(mavlink.MAVLink_debug_vect_message(
+                CAMERA_ARM_NAME.encode(), t.time_usec, x, y, z))
+        return out
 
 
 class SimError(RuntimeError):
@@ -219,7 +268,7 @@ class SimDaemon:
         self.sync_late_s: float | None = sync_late_s if speed > 0 else None
         self.late_total = 0
         self.camera: Any = None  # a sim.camera_publisher.CameraPublisher when enabled
-        self.enc = Encoder(sysid=1, compid=51)
+        self.enc = Encoder(sysid=1, compid=SIM_COMPID)
         self._sensor_codec = hil_codec(mavlink.MAVLink_hil_sensor_message)
         self.parser = Parser()
         self.clients: list[SyncClient] = []
@@ -229,6 +278,7 @@ class SimDaemon:
         self.wall_s = 0.0
         self.stop_reason = ""
         self._stop = False
+        self._truth = TruthSender(self.enc)
 
     # -- set-up -----------------------------------------------------------------------
     def _listen(self, port: int) -> socket.socket:
@@ -416,26 +466,6 @@ class SimDaemon:
         assert self.hil is not None
         send_hil(self.hil, out)
 
-    @staticmethod
-    def _truth_msg(t: Truth) -> mavlink.MAVLink_message:
-        v = t.vel_ned_mps
-        f = t.accel_ned_mps2
-        speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-
-        def cm(x: float) -> int:
-            return max(-32767, min(32767, int(round(x * 100))))
-
-        def mg(x: float) -> int:
-            return max(-32767, min(32767, int(round(x / 9.80665 * 1000))))
-
-        return mavlink.MAVLink_hil_state_quaternion_message(
-            t.time_usec, list(t.q_wxyz), t.rates_frd_rad_s[0], t.rates_frd_rad_s[1],
-            t.rates_frd_rad_s[2], int(round(t.lat_deg * 1e7)), int(round(t.lon_deg * 1e7)),
-            int(round(t.alt_msl_m * 1000)), cm(v[0]), cm(v[1]), cm(v[2]),
-            min(65535, int(speed * 100)), min(65535, int(speed * 100)),
-            mg(f[0]), mg(f[1]), mg(f[2]),
-        )
-
     def _wait_actuators(self) -> tuple[list[float], bool]:
         assert self.hil is not None
         return self._wait_actuators_on(self.hil, self.parser)
@@ -515,7 +545,7 @@ class SimDaemon:
                 # critical path), bookkeeping and the next step's disturbances.
                 truth = sim.truth
                 if self.steps % self.truth_every == 0:
-                    self._send_hil(self.enc.pack(self._truth_msg(truth)))
+                    self._send_hil(self._truth.packets(truth, self.camera_lever_arm_frd_m))
                 if self.camera is not None and self.camera.due(t_us):
                     self.camera.capture(truth)
                 self.history.append(truth)

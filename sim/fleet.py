@@ -50,6 +50,7 @@ from sim.daemon import (
     SimDaemon,
     SimError,
     SyncClient,
+    TruthSender,
     send_hil,
     truth_dict,
 )
@@ -59,6 +60,7 @@ from sim.scenario import Scenario, load_scenario
 from sim.simulation import Simulation
 from wire.config import ConfigError, read_json
 from wire.mav import Encoder, Parser, hil_codec, mavlink
+from wire.sim_truth import SIM_COMPID
 
 log = logging.getLogger("sim")
 
@@ -72,6 +74,11 @@ def shifted_home(home: GeoOrigin, north_m: float, east_m: float) -> GeoOrigin:
     lon = home.lon_deg + math.degrees(
         east_m / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
     return GeoOrigin(lat_deg=lat, lon_deg=lon, alt_m=home.alt_m)
+
+
+def _ideal_camera_arm() -> tuple[float, float, float]:
+    # a fleet's cameras are the ideal one, at the body's origin
+    return (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -227,7 +234,8 @@ class Vehicle:
     def __init__(self, spec: VehicleSpec, sim: Simulation) -> None:
         self.spec = spec
         self.sim = sim
-        self.enc = Encoder(sysid=spec.sysid, compid=51)
+        self.enc = Encoder(sysid=spec.sysid, compid=SIM_COMPID)
+        self.truth_out = TruthSender(self.enc)
         self.codec = hil_codec(mavlink.MAVLink_hil_sensor_message)
         self.parser = Parser()
         self.sock: socket.socket | None = None
@@ -345,7 +353,7 @@ class FleetDaemon(SimDaemon):
                     truth = v.sim.truth
                     assert v.sock is not None
                     if self.steps % self.truth_every == 0:
-                        send_hil(v.sock, v.enc.pack(self._truth_msg(truth)))
+                        send_hil(v.sock, v.truth_out.packets(truth, _ideal_camera_arm))
                     if cam is not None and cam.due(v.spec.sysid, t_us):
                         cam.capture(v.spec.sysid, v.world_truth(truth))
                     v.history.append(truth)

@@ -27,6 +27,7 @@ from gcs_cli.metrics import (
     AXES,
     RECOVERY_S,
     at_or_after,
+    camera_height_up_m,
     disturbance_response,
     frame_registration_m,
     hover_rms_m,
@@ -237,23 +238,6 @@ class CameraReport:
                 frames=int(v["frames"]), track_ms_median=_f(v["track_ms_median"]),
                 track_ms_p99=_f(v["track_ms_p99"])),
             frame_offset_m=(off[0], off[1], off[2]))
-
-
-def camera_height_up_m(pos_ned_m: np.ndarray, q_wxyz: np.ndarray | None,
-                       lever_arm_frd_m: tuple[float, float, float]) -> np.ndarray:
-    """The camera's true height [m, up] (N,) from the body's truth: position ``pos_ned_m``
-    (N, 3) [m, NED], attitude ``q_wxyz`` (N, 4) (body FRD to NED; None: level) and the
-    camera's true position on the body ``lever_arm_frd_m`` [m, FRD] (the realism profile's
-    drawn mounting, :func:`sim.camera_effects.true_mounting`): ``-(p_d + (R r)_d)``."""
-    r = np.asarray(lever_arm_frd_m, dtype=float)
-    if q_wxyz is None or not np.any(r):
-        return -pos_ned_m[:, 2] - r[2]
-    w, x, y, z = (q_wxyz[:, i] for i in range(4))
-    n2 = w * w + x * x + y * y + z * z
-    # third row of R (body -> NED) times r, for a unit quaternion
-    down = (2.0 * (x * z - w * y) * r[0] + 2.0 * (y * z + w * x) * r[1]
-            + (w * w - x * x - y * y + z * z) * r[2]) / n2
-    return -(pos_ned_m[:, 2] + down)
 
 
 def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: np.ndarray,

@@ -387,11 +387,15 @@ def test_scale_ekf_convergence_and_final_values():
 
 
 def vslam_hover_log(offset_m=(0.02, -0.03, -0.05), amp_m=(0.004, 0.002, 0.003),
-                    lam_true=0.66, lam_est=0.65, height_m=1.4):
+                    lam_true=0.66, lam_est=0.65, height_m=1.4, sim_truth=False,
+                    arm_frd_m=None, roll_rad=0.0):
     """20 s of hover over a fixed setpoint (1, 2, -1.4) with truth (HIL_STATE_QUATERNION at
     100 Hz, a sine about the setpoint of ``amp_m``), flown in a VSLAM frame displaced by
     ``offset_m`` (vision = truth - offset, setpoints in the vision frame), and the scale EKF
-    reporting ``lam_est`` and the height that explains the map height ``lam_true x h``."""
+    reporting ``lam_est`` and the height that explains the map height ``lam_true x h``
+    (``h`` the camera's: ``arm_frd_m`` [m, FRD] from the body, rolled by ``roll_rad``).
+    ``sim_truth``: the simulator's float LOCAL_POSITION_NED beside the quantised truth;
+    ``arm_frd_m`` not None: its DEBUG_VECT CAM_ARM too."""
     b = fx.TlogBuilder()
     fx.home_position(b, 0.0)
     sp = np.array([1.0, 2.0, -height_m])
@@ -402,14 +406,23 @@ def vslam_hover_log(offset_m=(0.02, -0.03, -0.05), amp_m=(0.004, 0.002, 0.003),
     truth = sp + off + err  # in the sim's frame
     vel = np.gradient(truth, ts, axis=0)
     lat, lon, alt = fx.ned_to_geodetic(truth)
+    q = (math.cos(roll_rad / 2), math.sin(roll_rad / 2), 0.0, 0.0)
+    arm = np.zeros(3) if arm_frd_m is None else np.asarray(arm_frd_m, float)
+    # the arm's down component in NED after the roll about x: y sin + z cos
+    arm_down_m = arm[1] * math.sin(roll_rad) + arm[2] * math.cos(roll_rad)
     for i, t in enumerate(ts):
-        fx.hil_state(b, float(t), lat[i], lon[i], alt[i], vel[i])
+        fx.hil_state(b, float(t), lat[i], lon[i], alt[i], vel[i], q)
+        if sim_truth:
+            fx.sim_local_position(b, float(t), truth[i], vel[i])
+        if arm_frd_m is not None and i % 100 == 0:
+            fx.camera_arm(b, float(t), arm_frd_m)
         if i % 10 == 0:
-            fx.local_position(b, float(t), truth[i] - off)
+            # the autopilot's own estimate: off by 5 cm, which must never stand in for truth
+            fx.local_position(b, float(t), truth[i] - off + 0.05)
             fx.position_target(b, float(t), sp)
             fx.vision_estimate(b, float(t) + 0.03, float(t), truth[i] - off, 0)
         if i % 25 == 0:
-            h = -truth[i, 2]
+            h = -(truth[i, 2] + arm_down_m)
             fx.named_value(b, float(t), "VS_STATE", 2.0)
             fx.named_value(b, float(t), "EKF_SCALE", lam_est)
             fx.named_value(b, float(t), "EKF_HGT", lam_true * h / lam_est)
@@ -431,6 +444,57 @@ def test_a_vslam_hover_is_measured_in_the_vision_frame_with_its_scale_error():
     assert e["true_scale"] == pytest.approx(0.66, rel=1e-3)
     assert e["scale_estimate"] == pytest.approx(0.65, rel=1e-6)
     assert e["scale_error_pct"] == pytest.approx(100 * (1 - 0.65 / 0.66), abs=0.1)
+
+
+def test_the_simulators_float_truth_is_taken_over_the_quantised_one():
+    # GIVEN the same hover with the simulator's LOCAL_POSITION_NED (component 51) logged
+    _, log, an = analysis_of(vslam_hover_log(sim_truth=True).data())
+    # THEN the truth is that one, to float precision (not the fused 11 mm steps), and the
+    # autopilot's own LOCAL_POSITION_NED (component 1, 5 cm off) is not taken for it
+    assert "component 51" in log.truth_origin
+    assert an.frame_offset_m == pytest.approx((0.02, -0.03, -0.05), abs=1e-6)
+    assert an.hover_rms_m["x"] == pytest.approx(0.004 / math.sqrt(2), abs=2e-6)
+    assert an.hover_rms_m["y"] == pytest.approx(0.002 / math.sqrt(2), abs=2e-6)
+    assert an.hover_rms_m["z"] == pytest.approx(0.003 / math.sqrt(2), abs=2e-6)
+
+
+@pytest.mark.parametrize(("arm_frd_m", "roll_deg"), [
+    ((0.0, 0.0, -0.05), 0.0),     # camera 5 cm above the centre of gravity
+    ((0.0, 0.0, 0.08), 0.0),      # 8 cm below
+    ((0.0, 0.12, 0.03), 10.0),    # 12 cm right, rolled right: lower by 0.12 sin 10 deg
+    ((0.06, -0.02, -0.04), -5.0),
+])
+def test_the_true_scale_is_the_cameras_height_from_the_logged_lever_arm(arm_frd_m, roll_deg):
+    # GIVEN a hover whose map height is lam_true x the CAMERA's height (its true lever
+    # arm logged by the simulator, the vehicle rolled)
+    def build(arm):
+        return vslam_hover_log(sim_truth=True, arm_frd_m=arm, roll_rad=math.radians(roll_deg),
+                               lam_true=0.66, lam_est=0.65)
+
+    _, log, an = analysis_of(build(arm_frd_m).data())
+    # THEN the true scale is lam_true and the error the known one
+    assert log.camera_arm_frd_m == pytest.approx(arm_frd_m, abs=1e-7)
+    assert an.ekf["true_scale"] == pytest.approx(0.66, rel=2e-5)
+    assert an.ekf["scale_error_pct"] == pytest.approx(100 * (1 - 0.65 / 0.66), abs=2e-3)
+    assert an.ekf["camera_lever_arm_frd_m"] == pytest.approx(list(arm_frd_m), abs=1e-7)
+    # and without the logged arm, the body's height is taken: off by the arm's share
+    data = parse_tlog(build(arm_frd_m).data(), WANTED_TYPES)
+    no_arm = analyze(extract([r for r in data.records if r.msg.get_type() != "DEBUG_VECT"]))
+    assert no_arm.ekf["camera_lever_arm_frd_m"] is None
+    assert abs(no_arm.ekf["true_scale"] / 0.66 - 1) > 0.01
+
+
+def test_the_column_reader_gives_the_record_readers_simulator_truth(tmp_path):
+    path = tmp_path / "f.tlog"
+    vslam_hover_log(sim_truth=True, arm_frd_m=(0.01, 0.02, -0.03), roll_rad=0.1).write(path)
+    from gcs_cli.log_analysis import extract_columns
+    from gcs_cli.log_cli import _read
+    a = extract(read_tlog(path).records)
+    b = extract_columns(_read(path, False))
+    assert a.truth_origin == b.truth_origin and a.camera_arm_frd_m == b.camera_arm_frd_m
+    np.testing.assert_array_equal(a.truth.v, b.truth.v)
+    np.testing.assert_array_equal(a.truth_q.v, b.truth_q.v)
+    assert analyze(a).ekf == analyze(b).ekf
 
 
 def test_without_vslam_status_the_truth_is_not_registered():

@@ -100,13 +100,25 @@ def ned_to_geodetic(ned_m: np.ndarray, home=HOME) -> tuple[np.ndarray, np.ndarra
 
 
 def hil_state(b: TlogBuilder, t_s: float, lat_deg: float, lon_deg: float, alt_m: float,
-              vel_mps) -> None:
+              vel_mps, q_wxyz=(1.0, 0.0, 0.0, 0.0)) -> None:
     """HIL_STATE_QUATERNION as the sim sends it (degE7, mm, cm/s), from component 51."""
     v = [int(round(x * 100)) for x in vel_mps]
     b.add(t_s, mavlink.MAVLink_hil_state_quaternion_message(
-        int(round(t_s * 1e6)), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+        int(round(t_s * 1e6)), [float(x) for x in q_wxyz], 0.0, 0.0, 0.0,
         int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000)),
         v[0], v[1], v[2], 0, 0, 0, 0, 0), compid=51)
+
+
+def sim_local_position(b: TlogBuilder, t_s: float, pos_m, vel_mps=(0.0, 0.0, 0.0)) -> None:
+    """The simulator's float truth (LOCAL_POSITION_NED from component 51, wire.sim_truth)."""
+    b.add(t_s, mavlink.MAVLink_local_position_ned_message(
+        int(round(t_s * 1e3)), *map(float, pos_m), *map(float, vel_mps)), compid=51)
+
+
+def camera_arm(b: TlogBuilder, t_s: float, arm_frd_m) -> None:
+    """The camera's true lever arm as the simulator sends it (DEBUG_VECT "CAM_ARM")."""
+    b.add(t_s, mavlink.MAVLink_debug_vect_message(
+        b"CAM_ARM", int(round(t_s * 1e6)), *map(float, arm_frd_m)), compid=51)
 
 
 def home_position(b: TlogBuilder, t_s: float, home=HOME) -> None:

@@ -61,6 +61,22 @@ def expected_hover_rms_m(run: Path, a_s: float, b_s: float,
             "xy": float(np.sqrt(np.mean(e[:, :2] ** 2)))}
 
 
+def _camera_height_m(run: Path, t: np.ndarray, tt: np.ndarray, pt: np.ndarray) -> np.ndarray:
+    """The camera's true height [m, up] at ``t``: the body's truth plus the camera's drawn
+    lever arm (truth.npz ``camera_lever_arm_frd_m``, FRD) rotated into NED by the truth's
+    attitude (scipy's rotation, scalar-last; a record without the arm: the body's height)."""
+    z = np.load(run / "truth.npz")
+    h = -np.interp(t, tt, pt[:, 2])
+    if "camera_lever_arm_frd_m" not in z.files or not np.any(z["camera_lever_arm_frd_m"]):
+        return h
+    from scipy.spatial.transform import Rotation
+    cols = [str(c) for c in z["columns"]]
+    q = z["data"][:, [cols.index(c) for c in ("qx", "qy", "qz", "qw")]]
+    k = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
+    arm_ned = Rotation.from_quat(q[k]).apply(np.asarray(z["camera_lever_arm_frd_m"], float))
+    return h - arm_ned[:, 2]
+
+
 def expected_scale_error_pct(run: Path, a_s: float, b_s: float) -> float:
     """From the companion's record: true scale the median over the frames in [a, b) more
     than 0.2 m up of the map height h_v over the true height; the estimate the last finite
@@ -71,7 +87,7 @@ def expected_scale_error_pct(run: Path, a_s: float, b_s: float) -> float:
     d = z["data"]
     t = d[:, cols.index("time_usec")] * 1e-6
     hv, lam = d[:, cols.index("h_v")], d[:, cols.index("scale")]
-    h = -np.interp(t, tt, pt[:, 2])
+    h = _camera_height_m(run, t, tt, pt)
     hover = (t >= a_s) & (t < b_s)
     ok = hover & np.isfinite(hv) & (h > 0.2)
     lam_true = np.median(hv[ok] / h[ok])

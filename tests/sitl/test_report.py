@@ -32,15 +32,20 @@ from tests.gcs_cli.truth_check import (
 REPO = Path(__file__).resolve().parents[2]
 RMS_TOL_M = 1e-3
 SCALE_TOL_PP = 0.1
-HOME_STEP_M = 0.0112  # 1e-7 deg of latitude [m]
 
 
-@pytest.fixture(scope="module")
-def camera_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("report_cam") / "run"
+#: the worlds the report and the log analysis must agree in: the ideal one, and the
+#: default (realistic: the camera's drawn mounting, so the scale's truth is the camera's
+#: height, which the log has from the simulator's DEBUG_VECT CAM_ARM)
+WORLDS = {"ideal": ("--world", "ideal"), "default": ()}
+
+
+@pytest.fixture(scope="module", params=sorted(WORLDS))
+def camera_run(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f"report_cam_{request.param}") / "run"
     r = subprocess.run([sys.executable, "-m", "sitl.launcher", "run", "--scenario",
                         str(REPO / "scenarios" / "hover_indoor.json"), "--vision", "camera",
-                        "--world", "ideal",  # bounded in the ideal world (not the default)
+                        *WORLDS[request.param],
                         "--seed", "1", "--speed", "0", "--isolated", "--out", str(out)],
                        capture_output=True, text=True, timeout=600, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -89,12 +94,11 @@ def test_log_analyze_gives_the_reports_figures_on_a_camera_flight(camera_run, an
                                                          abs=RMS_TOL_M)
     assert doc["ekf"]["scale_error_pct"] == pytest.approx(rep["scale"]["error_pct"],
                                                           abs=SCALE_TOL_PP)
-    # The log's registration is in its own truth's frame: HIL_STATE_QUATERNION anchored at
-    # HOME_POSITION, whose latitude and longitude are quantised to 1e-7 deg (11 mm), so
-    # north and east may differ from truth.npz's by half a step; the altitude is in mm.
+    # The log's truth is the simulator's float LOCAL_POSITION_NED (not HIL_STATE_QUATERNION's
+    # 11 mm latitude steps), so its registration is truth.npz's
+    assert "component 51" in doc["vehicle"]["truth_origin"]
     reg = expected_registration_m(out, *rep["hover_phase_s"])
-    assert np.asarray(doc["frame_offset_m"][:2]) == pytest.approx(reg[:2], abs=HOME_STEP_M / 2)
-    assert doc["frame_offset_m"][2] == pytest.approx(reg[2], abs=RMS_TOL_M)
+    assert np.asarray(doc["frame_offset_m"]) == pytest.approx(reg, abs=RMS_TOL_M)
 
 
 def test_log_analyze_figures_against_the_records_directly(camera_run, analysis):
