@@ -5,14 +5,24 @@
     python -m vision.run --images DIR --calib CALIB.json --out traj.tum
     python -m vision.run --video FILE --fps 20 --calib CALIB.json --out traj.tum
 
-Images are read in name order; each file name (without extension) is an integer timestamp
-in nanoseconds, as in EuRoC (``1403636579763555584.png``). Video frames are stamped
+Images are read in time order; each file name (without extension) is an integer
+timestamp in nanoseconds, as in EuRoC (``1403636579763555584.png``), and the order is
+the stamps' (names of different lengths sort by value). Video frames are stamped
 ``index / fps``. Frames must match the calibration's size (colour is converted to grey).
 Initialisation is automatic: it starts at ``--start-frame`` and finishes once the features
 have moved ``--init-flow-px`` and the two-view geometry is well conditioned. One TUM line
 (``t tx ty tz qx qy qz qw``, camera pose in the map frame, t in seconds) is written per
 tracked frame (quality good or poor). The summary printed at the end gives the frames
 tracked, lost and the mean tracking time per frame.
+
+``--mapping thread`` runs the mapper in its own thread, as in flight. In flight the camera's
+frame period leaves the mapper the time between frames; read from disk, frames come as fast
+as the tracker takes them, and a mapper that only works between frames would be starved:
+no keyframe would be added and the camera would fly off its map. So while the mapper is
+busy, the runner gives it what the recording gives: it feeds the next frame no sooner than
+the recording's interval after this one began (never waiting when the mapper is idle, so
+the run is at most as long as the recording). ``--mapping inline`` maps in the tracker's
+thread: slower per frame, and repeatable to the bit.
 """
 
 from __future__ import annotations
@@ -35,16 +45,25 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".bmp", ".tif", ".tiff")
 
 
 def iter_image_dir(folder: Path) -> Iterator[tuple[int, np.ndarray]]:
-    """(time_usec, grey image) for the images of ``folder`` sorted by name."""
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    """(time_usec, grey image) for the images of ``folder`` in time order: each file is
+    named by its timestamp [ns] (``<t_ns>.<ext>``), and the order is the stamps', not the
+    names' (``9000000000.png`` comes before ``10000000000.png``). Two files with one
+    stamp (``0042.png`` and ``42.png``) are an error naming both."""
+    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
     if not files:
         raise SystemExit(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    stamps = []
-    for p in files:
+    by_stamp: dict[int, Path] = {}
+    for p in sorted(files):
         try:
-            stamps.append(int(p.stem))
+            t_ns = int(p.stem)
         except ValueError:
             raise SystemExit(f"{p}: file name is not an integer timestamp in ns") from None
+        if t_ns in by_stamp:
+            raise SystemExit(f"{by_stamp[t_ns]} and {p.name}: two images with the timestamp "
+                             f"{t_ns} ns")
+        by_stamp[t_ns] = p
+    stamps = sorted(by_stamp)
+    files = [by_stamp[t] for t in stamps]
     for p, t_ns in zip(files, stamps, strict=True):
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
         if img is None:
@@ -107,8 +126,18 @@ def main(argv: list[str] | None = None) -> int:
     n = tracked = lost = 0
     lost_run = 0
     track_s = 0.0
+    threaded = args.mapping == "thread"
+    t_prev_us = None
+    frame_start_s = 0.0
     try:
         for i, (t_us, img) in enumerate(frames):
+            if threaded and t_prev_us is not None and tracker.mapper.busy:
+                # the recording's frame interval, as the mapper has it in flight
+                left_s = (t_us - t_prev_us) * 1e-6 - (time.perf_counter() - frame_start_s)
+                if left_s > 0:
+                    tracker.mapper.wait_idle(left_s)
+            t_prev_us = t_us
+            frame_start_s = time.perf_counter()
             if img.shape != (cam.height, cam.width):
                 print(f"error: frame {i} is {img.shape[1]} x {img.shape[0]}, calibration is "
                       f"{cam.width} x {cam.height}", file=sys.stderr)

@@ -10,7 +10,7 @@ import pytest
 
 from sim.camera import Waypoint, scripted_flight
 from vision.evaluation import absolute_trajectory_error, associate, read_tum
-from vision.run import main
+from vision.run import iter_image_dir, main
 
 WPS = [Waypoint(0, (0, 0, -2.0)), Waypoint(0.5, (0, 0, -2.0)), Waypoint(3.0, (0, 0.6, -2.0)),
        Waypoint(4.5, (0.8, 0.6, -2.1), 0.3)]
@@ -23,11 +23,14 @@ def rendered(outdoor_renderer):
     return samples, frames
 
 
-def test_image_folder_to_tum(tmp_path, rendered, capsys):
+@pytest.mark.parametrize("t0_ns", [
+    1_403_636_579_763_555_584,  # EuRoC-style: every name has 19 digits
+    0,  # names from "0.png" on: their digit counts change, name order is not time order
+])
+def test_image_folder_to_tum(tmp_path, rendered, capsys, t0_ns):
     samples, frames = rendered
     d = tmp_path / "cam0"
     d.mkdir()
-    t0_ns = 1_403_636_579_763_555_584
     for s, img in zip(samples, frames, strict=True):
         cv2.imwrite(str(d / f"{t0_ns + s.time_usec * 1000}.png"), img)
     out = tmp_path / "traj.tum"
@@ -83,3 +86,22 @@ def test_bad_inputs(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--video", str(tmp_path / "none.avi"), "--calib", "cameras/downward_fov150.json",
               "--out", str(tmp_path / "o")])
+
+
+def test_images_come_in_time_order_not_name_order(tmp_path):
+    # GIVEN frames whose ns names have 9, 10 and 11 digits
+    stamps_ns = [900_000_000, 950_000_000, 1_000_000_000, 9_950_000_000, 10_000_000_000]
+    for k, t in enumerate(reversed(stamps_ns)):
+        cv2.imwrite(str(tmp_path / f"{t}.png"), np.full((8, 8), k, np.uint8))
+    # WHEN the folder is read THEN the frames come by their stamps, each with its image
+    got = list(iter_image_dir(tmp_path))
+    assert [t for t, _ in got] == [t // 1000 for t in stamps_ns]
+    assert [int(img[0, 0]) for _, img in got] == [4, 3, 2, 1, 0]
+
+
+def test_two_images_with_one_timestamp_are_refused_naming_both(tmp_path):
+    cv2.imwrite(str(tmp_path / "42.png"), np.zeros((8, 8), np.uint8))
+    cv2.imwrite(str(tmp_path / "0042.png"), np.zeros((8, 8), np.uint8))
+    with pytest.raises(SystemExit,
+                       match=r"0042\.png and 42\.png: two images with the timestamp 42"):
+        list(iter_image_dir(tmp_path))

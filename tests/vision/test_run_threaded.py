@@ -38,6 +38,8 @@ from vision.geometry import Pose
 from vision.initialiser import initialise_two_view
 from vision.mapper import KeyframeRequest, Mapper
 
+from .photo_sequence import write_sequence
+
 REPO = Path(__file__).resolve().parents[2]
 CALIB = REPO / "cameras" / "downward_fov150.json"
 # a hover, a sideways move (the init's parallax) and a diagonal leg with a yaw
@@ -224,3 +226,27 @@ def test_a_request_from_before_a_reset_is_not_put_into_the_new_map(camera, outdo
     finally:
         _StarvedWorkerQueue.resume.set()
         mapper.close()
+
+
+def test_thread_mode_keeps_its_map_over_real_ground_photographs(tmp_path):
+    """GIVEN the issue's kind of sequence: 600 frames at 20 Hz, 752 x 480 pinhole, the
+    camera 1.5 m over real ground photographs, a 10 m path, ns-named PNGs (names from 10 to
+    11 digits)
+    WHEN `python -m vision.run` tracks it with the default mapping thread
+    THEN it tracks (nearly) every frame after the init and follows the path. (Read from
+    disk, the frames came faster than the mapper thread could add keyframes: 212 of the 600
+    frames were tracked, lost from frame 181 on. Paced by the recording, 594 here; the
+    bound leaves room for a loaded machine, whose mapper thread gets less of the core.)"""
+    d = tmp_path / "cam0"
+    truth, t_true = write_sequence(d, frames=600, path_m=10.0, t0_ns=7_000_000_000)
+    out = tmp_path / "traj.tum"
+    r = _run_vision(["--images", str(d), "--calib", str(tmp_path / "calib.json"),
+                     "--out", str(out)])
+    assert r.returncode == 0, r.stderr[-3000:]
+    n, tracked, lost, _ = (int(g) for g in SUMMARY.search(r.stdout).groups())
+    assert n == 600 and tracked >= 0.9 * n
+    t, p, _ = read_tum(out)
+    i, j = associate(t, t_true, max_dt_s=1e-3)
+    assert len(i) == len(t)
+    path_m = float(np.sum(np.linalg.norm(np.diff(truth, axis=0), axis=1)))
+    assert absolute_trajectory_error(p[i], truth[j]).rmse < 0.005 * path_m
