@@ -295,6 +295,21 @@ def _tlog_events(f: Flight) -> dict[str, float]:
     return ev
 
 
+def _estimate_at(f: Flight, t_s: float) -> np.ndarray:
+    """The autopilot's LOCAL_POSITION_NED [m] last sent at or before sim time ``t_s``."""
+    base_us, last = None, None
+    for rec in _tlog(f):
+        m = rec.msg
+        if m.get_type() == "SCALED_PRESSURE" and base_us is None:
+            base_us = rec.time_usec - 1000 * int(m.time_boot_ms)
+        if base_us is None or (rec.time_usec - base_us) * 1e-6 > t_s:
+            continue
+        if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == 1:
+            last = np.array([m.x, m.y, m.z])
+    assert last is not None, f"no LOCAL_POSITION_NED before {t_s} s"
+    return last
+
+
 def _flight_figures(f: Flight) -> dict[str, float]:
     """For the phases' report: the sim's real-time factor and the vehicle's time [s, sim]
     from `gcs land` to the disarm (NaN for what the volume's files do not hold)."""
@@ -341,7 +356,11 @@ def test_the_truth_flew_the_waypoint_landed_and_disarmed(flight):
     t, pos, on_ground = _truth(flight)
     ev = _tlog_events(flight)
     assert {"goto", "land", "disarmed"} <= set(ev), ev
-    est0 = np.array(flight.answers["before_goto"]["position_ned_m"])
+    # Where the vehicle's estimate was when the go-to came (the tlog's LOCAL_POSITION_NED),
+    # not the `gcs status` answered before it: that one may come while the estimate is
+    # still settling onto the first vision fixes (on one CI run it said (0.15, 0.10) at
+    # 18.0 s, and (-0.01, -0.01) at the go-to, 19.0 s).
+    est0 = _estimate_at(flight, ev["goto"])
     commanded = np.array([1.0, 0.5, -1.4]) - est0
     i_goto, i_land = np.searchsorted(t, [ev["goto"], ev["land"]])
     flown = pos[i_land] - pos[i_goto]
