@@ -683,6 +683,18 @@ def _flight_log(sysid: int, compid: int, off_us: int, lpos: Rows, lvel: Rows, sp
         h, t_h = h[order], t_h[order]
         _, first = np.unique(t_h, return_index=True)
         h, t_h = h[first], t_h[first]
+        truth_q = Series(t_h, h[:, 8:12])
+    if sim is not None and len(sim.local):
+        # the simulator's float truth: no quantised position to convert and fuse
+        a = np.array(sim.local, dtype=float)
+        order = np.argsort(a[:, 0], kind="stable")
+        _, first = np.unique(a[order, 0], return_index=True)
+        a = a[order][first]
+        truth = Series(a[:, 0], a[:, 1:4])
+        truth_vel = Series(a[:, 0], a[:, 4:7])
+        truth_origin = (f"the simulator's LOCAL_POSITION_NED (component {SIM_COMPID}, "
+                        "float; the world's local frame)")
+    elif len(hil):
         if home is not None:
             o_lat, o_lon, o_alt = home[0], home[1], home[2]
             shift = np.array([home[3], home[4], home[5]])
@@ -707,16 +719,6 @@ def _flight_log(sysid: int, compid: int, off_us: int, lpos: Rows, lvel: Rows, sp
             truth_origin += ", fused with velocity"
         truth = Series(t_h, ned)
         truth_vel = Series(t_h, vel)
-        truth_q = Series(t_h, h[:, 8:12])
-    if sim is not None and len(sim.local):
-        a = np.array(sim.local, dtype=float)
-        order = np.argsort(a[:, 0], kind="stable")
-        _, first = np.unique(a[order, 0], return_index=True)
-        a = a[order][first]
-        truth = Series(a[:, 0], a[:, 1:4])
-        truth_vel = Series(a[:, 0], a[:, 4:7])
-        truth_origin = (f"the simulator's LOCAL_POSITION_NED (component {SIM_COMPID}, "
-                        "float; the world's local frame)")
 
     vision = None
     rows, source = (vis, VISION_TYPES[0]) if len(vis) else (odo, VISION_TYPES[1])

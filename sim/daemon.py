@@ -75,7 +75,6 @@ LATE_WARNINGS = 10  # the first late answers each warned of; then every LATE_WAR
 LATE_WARN_EVERY = 100
 
 
-
 def hil_state_quaternion(t: Truth) -> mavlink.MAVLink_message:
     """PX4's ground truth message of ``t`` (quantised as the message is)."""
     v = t.vel_ned_mps
@@ -105,15 +104,16 @@ class TruthSender:
     def __init__(self, enc: Encoder) -> None:
         self.enc = enc
         self._arm_next_usec = 0
+        # the float truth at struct speed, as HIL_SENSOR is (it goes out with every sample)
+        self._local = hil_codec(mavlink.MAVLink_local_position_ned_message)
 
     def packets(self, t: Truth, camera_arm: Callable[[], tuple[float, float, float]]
                 ) -> bytes:
         """The frames of ``t``; ``camera_arm`` gives the camera's true lever arm [m, FRD]
         (a callable, asked only when it is due)."""
         p, v = t.pos_ned_m, t.vel_ned_mps
-        out = self.enc.pack(hil_state_quaternion(t)) + self.enc.pack(
-            mavlink.MAVLink_local_position_ned_message(
-                t.time_usec // 1000, p[0], p[1], p[2], v[0], v[1], v[2]))
+        out = self.enc.pack(hil_state_quaternion(t)) + self.enc.pack_fast(
+            self._local, t.time_usec // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
         if t.time_usec >= self._arm_next_usec:
             self._arm_next_usec = t.time_usec + int(CAMERA_ARM_PERIOD_S * 1e6)
             x, y, z = camera_arm()
