@@ -149,6 +149,14 @@ def companion_params(args: argparse.Namespace) -> CompanionParams:
             accel_bias_random_walk_mps2_per_sqrts=SIX_STATE_IMU_FIGURES[
                 "accel_bias_random_walk_mps2_per_sqrts"],
             accel_scale_std=SIX_STATE_IMU_FIGURES["accel_scale_std"]))
+    overrides = {name: value for name, value in (
+        ("accel_bias_random_walk_mps2_per_sqrts", getattr(args, "accel_bias_walk", None)),
+        ("accel_bias_std_mps2", getattr(args, "accel_bias_std", None))) if value is not None}
+    if overrides:
+        if args.scale_states == 4:
+            raise ValueError("--accel-bias-walk / --accel-bias-std need the bias state "
+                             "(--scale-states 5 or 6)")
+        params = dataclasses.replace(params, ekf=dataclasses.replace(params.ekf, **overrides))
     return params
 
 
@@ -762,8 +770,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "dropped to about 5 Hz then, i.e. 1 at 10 Hz; default 0)")
     p.add_argument("--latency", type=float, default=0.05,
                    help="modelled frame-to-estimate latency in lockstep [s]")
-    p.add_argument("--climb", type=float, default=0.5,
-                   help="VSLAM init climb, at least [m] (default 0.5; 0.2 x the height above)")
+    p.add_argument("--climb", type=float, default=InitParams.climb_m,
+                   help=f"VSLAM init climb, at least [m] (default {InitParams.climb_m:g}; "
+                        f"{InitParams.climb_per_height:g} x the height above)")
     p.add_argument("--ground-clearance-m", type=_non_negative_float,
                    default=CompanionParams.ground_clearance_m, metavar="M",
                    help="the camera's height above the ground with the vehicle on its landing "
@@ -779,6 +788,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accel-bias-prior", default="fixed", choices=["since-rest", "fixed"],
                    help="the accelerometer bias's prior at the map: the EKF's fixed prior "
                         "(default) or grown by its random walk since the rest mean was read")
+    p.add_argument("--accel-bias-walk", type=float, default=None, metavar="MPS2_PER_SQRTS",
+                   help="random walk of the accelerometer-bias state [m/s^2/sqrt(s)] "
+                        "(default: the EKF's; the IMU's published bias figure for another "
+                        "part)")
+    p.add_argument("--accel-bias-std", type=float, default=None, metavar="MPS2",
+                   help="prior std of the accelerometer-bias state at the map [m/s^2] "
+                        "(default: the EKF's)")
     p.add_argument("--scale-mode", default="ekf", choices=["ekf", "ratio"],
                    help="the map scale: the scale EKF (default, the paper's) or, for "
                         "comparison, the plain ratio of map height to pressure height per "

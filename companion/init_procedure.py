@@ -42,24 +42,35 @@ class InitParams:
     """Tuning of the procedure.
 
     climb_m: height gained between the two views, at least [m]. The climb is also what
-        makes the scale observable (Sec. IV-C): 0.5 m from 1.4 m put all 20 indoor Table I
-        seeds within 2 % within 0.4 s of the map (worst 1.09 % 2 s after it), where 0.3 m
-        left one at 2.40 % (its first pressure height 6 cm off, the climb too short to
-        outweigh it).
+        makes the scale observable (Sec. IV-C): the scale's first estimate is the map's
+        height over the metric one, whose error (the pressure's drift since the ground and
+        its noise, a few cm) falls as a share with the climb. In the ideal world 0.5 m from
+        1.4 m put all 20 indoor Table I seeds within 2 % (0.3 m left one at 2.40 %); in the
+        realistic world (drawn IMU and vehicle, the accelerometer's bias wandering) 0.5 m
+        left indoor seeds 6, 8, 9 and 10 at 2.2-3.9 % 2 s after the map, their EKF's own
+        sigma 2.6-3.6 %, and 1.0 m brought the same four to 0.2-1.4 %.
     climb_per_height: and at least this fraction of the height it starts from [-]: the
         two views' parallax is the climb over the height, so a fixed climb that makes a map
         at 1.4 m gives an ill-conditioned pair at 3.3 m (0.2: 0.66 m at 3.3 m).
     stream_s: height setpoints streamed before OFFBOARD is asked for [s] (PX4's rule).
-    settle_band_m: the climb is complete within this of its target [m].
+    settle_band_m: the climb is complete within this of its target [m], at least;
+    settle_band_per_climb: and within this fraction of the climb [-] when that is more. The
+        band only says that the climb is over: the map takes the motion that happened (the
+        homography's decomposition) and the scale EKF the heights that were flown, so a
+        climb 10 % short or long costs nothing, while a band tighter than the height's
+        noise never holds. With inflow through the rotors in outdoor turbulence (z RMS
+        about 10 cm) a 3 cm band held for 0.3 s timed out the climb and retried it
+        (hover_outdoor seed 1: the second attempt's map had 104 points and was lost).
     settle_s: and after holding there this long [s].
     timeout_s: give up when the climb has not completed in this long [s].
     attempts: tries before the procedure fails (each retry climbs again).
     """
 
-    climb_m: float = 0.5
+    climb_m: float = 1.0
     climb_per_height: float = 0.2
     stream_s: float = 0.3
     settle_band_m: float = 0.03
+    settle_band_per_climb: float = 0.1
     settle_s: float = 0.3
     timeout_s: float = 6.0
     attempts: int = 3
@@ -116,6 +127,11 @@ class InitProcedure:
         self._settled_usec = None
         self._target_up_m = self.hover_height_up_m
 
+    @property
+    def settle_band_m(self) -> float:
+        """The band around the target height within which the climb counts as done [m]."""
+        return max(self.p.settle_band_m, self.p.settle_band_per_climb * self._climb_m)
+
     def cancel(self, why: str) -> None:
         """Stop (reset from the ground, vision gone)."""
         if self.active:
@@ -127,7 +143,7 @@ class InitProcedure:
         p = self.p
         if self.phase == InitPhase.STREAM:
             elapsed_s = (time_usec - self._t0_usec) * 1e-6
-            at_hover = abs(height_up_m - self.hover_height_up_m) < 2.0 * p.settle_band_m
+            at_hover = abs(height_up_m - self.hover_height_up_m) < 2.0 * self.settle_band_m
             if elapsed_s > p.timeout_s:
                 self.phase = InitPhase.FAILED
                 self.message = "could not hold the height to start the initialisation"
@@ -140,7 +156,7 @@ class InitProcedure:
             action = InitAction.REQUEST_OFFBOARD if time_usec > self._t0_usec else InitAction.NONE
             return InitStep(action, self.hover_height_up_m)
         if self.phase == InitPhase.CLIMB:
-            if abs(height_up_m - self._target_up_m) < p.settle_band_m:
+            if abs(height_up_m - self._target_up_m) < self.settle_band_m:
                 if self._settled_usec is None:
                     self._settled_usec = time_usec
                 if (time_usec - self._settled_usec) * 1e-6 >= p.settle_s:

@@ -27,6 +27,9 @@ bias (datasheet output figures) are added last, by the wrapped :class:`sim.senso
 Barometer (:class:`RealisticBaro`, wrapping :class:`sim.sensors.Barometer`): propwash
 noise growing with the rotors' thrust, a static-pressure error with the airspeed, dropouts.
 
+Magnetometer (:mod:`sim.mag_realism`, the profile's optional ``mag`` section): the hard and
+soft iron a calibration leaves, and interference linear in the motors' current.
+
 Every random draw comes from a generator the caller seeds from the sim's seed: the same
 seed gives the same streams bit for bit.
 """
@@ -49,6 +52,7 @@ from sim.camera_realism import (
     camera_without,
     ground_from_dict,
 )
+from sim.mag_realism import MAG_EFFECTS, MagRealism, mag_from_dict, mag_without
 from sim.sensors import Barometer, Imu
 from sim.vehicle import EFFECTS as VEHICLE_EFFECTS
 from sim.vehicle import VehicleRealism, vehicle_from_dict
@@ -219,14 +223,17 @@ class RealismProfile:
     camera: CameraRealism | None = None
     ground: GroundRealism | None = None
     vehicle: VehicleRealism | None = None
+    mag: MagRealism | None = None
 
     def without(self, *effects: str) -> RealismProfile:
         """This profile with the named effects switched off (for ablations and tests):
         ``imu.vibration``, ``imu.clipping``, ..., ``baro.propwash``, ...,
-        ``vehicle.battery``, ... (:data:`sim.vehicle.EFFECTS`) or ``vehicle`` (all of them)."""
+        ``vehicle.battery``, ... (:data:`sim.vehicle.EFFECTS`) or ``vehicle`` (all of them),
+        ``mag.hard_iron``, ... (:data:`sim.mag_realism.MAG_EFFECTS`) or ``mag``."""
         from dataclasses import replace
 
         imu, baro, cam, vehicle = self.imu, self.baro, self.camera, self.vehicle
+        mag = self.mag
         imu_flags, baro_flags = IMU_EFFECT_FLAGS, BARO_EFFECT_FLAGS
         for e in effects:
             group, _, name = e.partition(".")
@@ -243,22 +250,28 @@ class RealismProfile:
             elif group == "vehicle" and (name in VEHICLE_EFFECTS or not name):
                 if vehicle is not None:
                     vehicle = vehicle.without(*([name] if name else VEHICLE_EFFECTS))
+            elif group == "mag" and (name in MAG_EFFECTS or not name):
+                for n in ([name] if name else MAG_EFFECTS):
+                    mag = None if mag is None else mag_without(mag, n)
             else:
                 raise ValueError(f"unknown realism effect {e!r}")
-        return replace(self, imu=imu, baro=baro, camera=cam, vehicle=vehicle)
+        return replace(self, imu=imu, baro=baro, camera=cam, vehicle=vehicle, mag=mag)
 
     def effects(self) -> list[str]:
         """Every effect this profile can switch (``group.name``), in a fixed order: the
-        IMU's, the barometer's, the camera's and the vehicle's when it has those sections."""
+        IMU's, the barometer's, the camera's, the vehicle's and the magnetometer's when it
+        has those sections."""
         names = [f"imu.{n}" for n in IMU_EFFECT_FLAGS] + [f"baro.{n}" for n in BARO_EFFECT_FLAGS]
         if self.camera is not None:
             names += [f"camera.{n}" for n in CAMERA_EFFECTS]
         if self.vehicle is not None:
             names += [f"vehicle.{n}" for n in VEHICLE_EFFECTS]
+        if self.mag is not None:
+            names += [f"mag.{n}" for n in MAG_EFFECTS]
         return names
 
     def expand(self, *effects: str) -> list[str]:
-        """The effects named, a group name (``imu``, ``baro``, ``camera``, ``vehicle``)
+        """The effects named, a group name (``imu``, ``baro``, ``camera``, ``vehicle``, ``mag``)
         standing for all of its effects; an unknown name is a ValueError naming it."""
         known = self.effects()
         out: list[str] = []
@@ -266,7 +279,7 @@ class RealismProfile:
             group = [k for k in known if k.startswith(e + ".")] if "." not in e else []
             if e not in known and not group:
                 raise ValueError(f"realism effect {e!r}: not one of {', '.join(known)} "
-                                 "(or a group: imu, baro, camera, vehicle)")
+                                 "(or a group: imu, baro, camera, vehicle, mag)")
             out += group or [e]
         return out
 
@@ -327,8 +340,9 @@ def realism_from_dict(data: dict[str, Any], source: str = "<realism>") -> Realis
         raise ConfigError(f"{source}: camera.auto_exposure: min_exposure must be below "
                           f"max_exposure")
     vehicle = vehicle_from_dict(data["vehicle"]) if "vehicle" in data else None
+    mag = mag_from_dict(data["mag"]) if "mag" in data else None
     return RealismProfile(name=data["name"], imu=imu, baro=baro, source=source, camera=camera,
-                          ground=ground, vehicle=vehicle)
+                          ground=ground, vehicle=vehicle, mag=mag)
 
 
 def _accel_calibration(section: dict[str, Any] | None) -> dict[str, Any]:

@@ -7,6 +7,7 @@ the next 1 ms. The daemon (``sim.daemon``) moves these over PX4's simulator prot
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -14,6 +15,7 @@ import numpy as np
 from sim.airframe import Airframe
 from sim.environment import DisturbanceSchedule
 from sim.jsbsim_model import FT_PER_M
+from sim.mag_realism import RealisticMag, field_magnitude_gauss, reference_shaft_power_w
 from sim.plant import G0_MPS2, JsbsimPlant, Truth
 from sim.realism import RealismProfile, RealisticBaro, RealisticImu
 from sim.rotor import RotorModel
@@ -89,6 +91,15 @@ class Simulation:
             self.plant = JsbsimPlant(af, scenario.home, scenario.wind, seed=seed,
                                      yaw0_rad=yaw0_rad)
             self.rotors = RotorModel(af)
+        #: the magnetometer's calibration residuals and motor interference (None: none)
+        self.real_mag: RealisticMag | None = None
+        if realism is not None and realism.mag is not None and realism.mag.any_enabled:
+            # seeded after every other realism draw, so a profile without ``mag`` flies the
+            # same vehicle and sensors it always did
+            mag_rng = np.random.default_rng(real_rng.integers(2**63))
+            self.real_mag = RealisticMag(
+                realism.mag, field_magnitude_gauss(af.mag.field_ned_gauss), mag_rng,
+                *self._mag_reference(realism))
         self.disturbances = DisturbanceSchedule(scenario.timeline, scenario.hover_start_s)
         self.push_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._prepared_usec = -1
@@ -122,6 +133,8 @@ class Simulation:
         flags = UPDATED_ACCEL | UPDATED_GYRO
         if self.mag.due(now) and self.mag.update(now, self.truth.q_wxyz):
             flags |= UPDATED_MAG
+            if self.real_mag is not None:
+                self.mag.last = self.real_mag.apply(self.mag.last, *self._load())
         if self.baro.due(now):
             self.baro.alt_offset_m = self.disturbances.baro_offset_m(now * 1e-6)
             p_pa, t_degc = self.plant.air_data if self._truth is None else (
@@ -142,6 +155,34 @@ class Simulation:
             temperature_degc=self.baro.temperature_degc,
             fields_updated=flags,
         )
+
+    def _mag_reference(self, realism: RealismProfile) -> tuple[float, float | None]:
+        """The magnetometer interference's reference load: (the rotors' shaft power at the
+        reference throttle [W], the pack's current there [A] or None without a battery)."""
+        assert realism.mag is not None
+        af = self.af
+        kq = (list(self.vehicle.torque_coeff_nm_per_rad2s2) if self.vehicle is not None
+              else [af.rotor.torque_coeff_nm_per_rad2s2] * len(af.rotors))
+        p_w = reference_shaft_power_w(kq, af.rotor.omega_max_rad_s,
+                                      realism.mag.reference_throttle)
+        battery = self.rotors.battery if isinstance(self.rotors, RealisticRotors) else None
+        if battery is None:
+            return p_w, None
+        spec = battery.spec
+        e = spec.full_voltage_v
+        p_load = p_w / spec.efficiency
+        disc = e * e - 4.0 * spec.pack_resistance_ohm * p_load
+        v = 0.5 * (e + math.sqrt(disc)) if disc > 0.0 else 0.5 * e
+        return p_w, p_load / v
+
+    def _load(self) -> tuple[float, float | None]:
+        """The rotors' shaft power now [W] and the pack's current [A] (None: no battery)."""
+        if isinstance(self.rotors, RealisticRotors):
+            battery = self.rotors.battery
+            return (self.rotors.shaft_power_w,
+                    None if battery is None else battery.current_a)
+        kq = self.af.rotor.torque_coeff_nm_per_rad2s2  # the ideal rotors: nominal coefficient
+        return sum(kq * abs(w) ** 3 for w in self.rotors.omega_rad_s), None
 
     def _baro_air(self) -> tuple[float, float, float]:
         """What the barometer's realism needs: (total thrust / weight, true airspeed [m/s],
@@ -180,7 +221,8 @@ class Simulation:
             rotors.update(self.DT_S, commands, armed)
             self.plant.step(rotors.thrust_n, rotors.yaw_torque_nm, self.push_ned_n)
         else:
-            air = self.plant.air_velocity_frd_mps() if rotors.cfg.drag_enabled else (0.0,) * 3
+            air = (self.plant.air_velocity_frd_mps()
+                   if rotors.cfg.drag_enabled or rotors.cfg.inflow_enabled else (0.0,) * 3)
             rotors.update(self.DT_S, commands, armed, air, self._imu[1])
             self.plant.step(rotors.thrust_n, rotors.yaw_torque_nm, self.push_ned_n,
                             rotors.force_frd_n, rotors.moment_frd_nm)

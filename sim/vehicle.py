@@ -15,6 +15,9 @@ step (``update(dt_s, commands, armed, air_vel_frd_mps, rates_frd_rad_s)``):
   terminal voltage (:class:`Battery`), ``V_full`` its open-circuit voltage at full charge;
 - thrust ``k_t,i omega_i^2 (1 + n_i)`` along each rotor's axis (``n_i``: Gauss-Markov
   thrust noise); reaction torque ``k_q,i omega_i^2`` about the axis;
+- thrust with inflow (:mod:`sim.rotor_inflow`): the thrust times its ratio to the hover
+  value for the hub's air-relative velocity, along the axis (climb) and in the disc
+  (edgewise), from blade-element and momentum theory;
 - rotor drag and blade flapping at each hub, from the air-relative velocity there (wind
   included): a force ``-|omega| c_d v_perp`` and a moment ``|omega| c_f (v_perp x n)``
   (``n`` the rotor axis, up; ``v_perp`` the velocity in the rotor plane), the forces' own
@@ -39,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from sim.airframe import Airframe, RotorGeometry
+from sim.rotor_inflow import InflowThrust
 
 Vec3 = tuple[float, float, float]
 
@@ -46,7 +50,7 @@ Vec3 = tuple[float, float, float]
 EFFECTS = {"motor_dynamics": "motor_enabled", "rotor_spread": "spread_enabled",
            "thrust_noise": "noise_enabled", "motor_tilt": "tilt_enabled",
            "cg_offset": "cg_enabled", "rotor_drag": "drag_enabled",
-           "battery": "battery_enabled"}
+           "inflow": "inflow_enabled", "battery": "battery_enabled"}
 
 NOMINAL_AXIS_FRD: Vec3 = (0.0, 0.0, -1.0)
 
@@ -108,6 +112,9 @@ class VehicleRealism:
     hub_height_above_cg_m: float
     battery_enabled: bool
     battery: BatterySpec
+    inflow_enabled: bool = False
+    propeller_pitch_m: float = float("nan")
+    inflow_air_density_kg_m3: float = 1.225
 
     @property
     def any_enabled(self) -> bool:
@@ -132,6 +139,7 @@ def vehicle_from_dict(v: dict[str, Any]) -> VehicleRealism:
     """Convert a profile's (already validated) ``vehicle`` section."""
     md, rs, tn, mt = v["motor_dynamics"], v["rotor_spread"], v["thrust_noise"], v["motor_tilt"]
     cg, rd, b = v["cg_offset"], v["rotor_drag"], v["battery"]
+    inflow = v.get("inflow")
     ocv = [float(x) for x in b["open_circuit_voltage"]["value"]]
     cgt = cg["tolerance_frd"]["value"]
     return VehicleRealism(
@@ -157,6 +165,9 @@ def vehicle_from_dict(v: dict[str, Any]) -> VehicleRealism:
             reference_capacity_ah=_v(b["reference_capacity"]),
             efficiency=_v(b["efficiency"]),
             initial_soc=_v(b["initial_state_of_charge"])),
+        inflow_enabled=bool(inflow and inflow["enabled"]),
+        propeller_pitch_m=_v(inflow["propeller_pitch"]) if inflow else float("nan"),
+        inflow_air_density_kg_m3=_v(inflow["air_density"]) if inflow else 1.225,
     )
 
 
@@ -238,7 +249,8 @@ def realise(af: Airframe, cfg: VehicleRealism, rng: np.random.Generator) -> Real
             if cfg.tilt_enabled else (NOMINAL_AXIS_FRD,) * n)
     cg_m: Vec3 = (float(cg[0]), float(cg[1]), float(cg[2])) if cfg.cg_enabled else (0.0,) * 3
     return RealisedVehicle(kt, kq, up, down, axes, cg_m,
-                           cfg.hub_height_above_cg_m if cfg.drag_enabled else 0.0)
+                           cfg.hub_height_above_cg_m
+                           if cfg.drag_enabled or cfg.inflow_enabled else 0.0)
 
 
 # ---------------------------------------------------------------------------- the battery
@@ -303,6 +315,15 @@ class RealisticRotors:
         self._noise_block = np.zeros((0, n))
         self._noise_row = 0
         self.battery = Battery(cfg.battery) if cfg.battery_enabled else None
+        self._inflow: list[InflowThrust] | None = None
+        if cfg.inflow_enabled:
+            radius_m = 0.5 * rc.diameter_in * 0.0254
+            if not radius_m > 0.0:
+                raise ValueError("vehicle.inflow needs the airframe's rotor.diameter_in")
+            self._inflow = [InflowThrust(k, radius_m, cfg.propeller_pitch_m,
+                                         cfg.inflow_air_density_kg_m3) for k in self._kt]
+        #: each rotor's thrust over k_t omega^2 from the inflow (1 without the effect)
+        self.inflow_ratio: list[float] = [1.0] * n
         self._v_full = cfg.battery.full_voltage_v
         self.omega_rad_s: list[float] = [0.0] * n
         self.thrust_n: list[float] = [0.0] * n
@@ -341,6 +362,9 @@ class RealisticRotors:
         if self.battery is not None:
             wmax = wmax * (self.battery.voltage_v / self._v_full)
         noise = self._step_noise(dt_s) if cfg.noise_enabled else None
+        inflow = self._inflow
+        hub_air = (self._hub_air(air_vel_frd_mps, rates_frd_rad_s)
+                   if inflow is not None or cfg.drag_enabled else [])
         om, th = self.omega_rad_s, self.thrust_n
         torque = 0.0
         mx = my = 0.0
@@ -358,6 +382,11 @@ class RealisticRotors:
             w = om[i] + (a_up if target > om[i] else a_down) * (target - om[i])
             om[i] = w
             t = self._kt[i] * w * w
+            if inflow is not None:
+                px, py, pz, climb = hub_air[i]
+                r_i = inflow[i].ratio(climb, math.sqrt(px * px + py * py + pz * pz), w)
+                self.inflow_ratio[i] = r_i
+                t *= r_i
             th[i] = t if noise is None else t * (1.0 + noise[i])
             q = self._kq[i] * w * w
             power += q * w
@@ -371,7 +400,7 @@ class RealisticRotors:
                 torque += self._signs[i] * q
         fx = fy = fz = 0.0
         if cfg.drag_enabled:
-            fx, fy, fz, dmx, dmy, dmz = self._drag(air_vel_frd_mps, rates_frd_rad_s)
+            fx, fy, fz, dmx, dmy, dmz = self._drag(hub_air)
             mx += dmx
             my += dmy
             torque += dmz
@@ -382,21 +411,31 @@ class RealisticRotors:
         if self.battery is not None:
             self.battery.update(dt_s, power)
 
-    def _drag(self, v: Vec3, w: Vec3) -> tuple[float, float, float, float, float, float]:
-        """Rotor drag and blade flapping summed over the rotors: (force, moment about CG)."""
-        cd = self.cfg.rotor_drag_coeff_n_per_rad_s_per_mps
-        cf = self.cfg.flapping_coeff_nm_per_rad_s_per_mps
+    def _hub_air(self, v: Vec3, w: Vec3) -> list[tuple[float, float, float, float]]:
+        """Each hub's air-relative velocity ``v + w x r`` [m/s, FRD] split on its rotor's
+        axis ``n`` (up): (the in-plane part x, y, z; the part along ``n``)."""
         p, q, r = w
-        fx = fy = fz = mx = my = mz = 0.0
+        out = []
         for i in range(self._n):
             rx, ry, rz = self._hubs[i]
-            # air-relative velocity at the hub: v + w x r
             vx = v[0] + q * rz - r * ry
             vy = v[1] + r * rx - p * rz
             vz = v[2] + p * ry - q * rx
             nx, ny, nz = self._axes[i]
             d = vx * nx + vy * ny + vz * nz
-            px, py, pz = vx - d * nx, vy - d * ny, vz - d * nz
+            out.append((vx - d * nx, vy - d * ny, vz - d * nz, d))
+        return out
+
+    def _drag(self, hub_air: list[tuple[float, float, float, float]]
+              ) -> tuple[float, float, float, float, float, float]:
+        """Rotor drag and blade flapping summed over the rotors: (force, moment about CG)."""
+        cd = self.cfg.rotor_drag_coeff_n_per_rad_s_per_mps
+        cf = self.cfg.flapping_coeff_nm_per_rad_s_per_mps
+        fx = fy = fz = mx = my = mz = 0.0
+        for i in range(self._n):
+            rx, ry, rz = self._hubs[i]
+            nx, ny, nz = self._axes[i]
+            px, py, pz, _ = hub_air[i]
             k = abs(self.omega_rad_s[i])
             gx, gy, gz = -k * cd * px, -k * cd * py, -k * cd * pz
             fx += gx

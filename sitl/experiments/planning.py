@@ -43,7 +43,7 @@ REAL_PROFILE = "pelican_real"
 #: (Table I's ``table1``, the comparison rows, Fig. 7, Fig. 10) ask for it explicitly
 IDEAL_WORLD = ("--world=ideal",)  # as a sweep spec's run.world writes it
 #: the ablation's rows: one group of the profile's effects alone (``--realism-only``)
-ABLATION_GROUPS = ("imu", "baro", "camera", "vehicle")
+ABLATION_GROUPS = ("imu", "baro", "mag", "camera", "vehicle")
 QUICK_HOVER_S = 8.0
 QUICK_EVENT_AT_S = 3.0
 QUICK_RECOVERY_S = 7.0

@@ -63,8 +63,9 @@ def test_init_streams_then_climbs_then_finishes():
 
 
 @pytest.mark.parametrize("height_m, asked_m, climb_m", [
-    (1.4, math.nan, 0.5),    # the paper's indoor height: the 0.5 m floor
-    (3.3, math.nan, 0.66),   # outdoor: the same parallax, 20 % of the height
+    (1.4, math.nan, 1.0),    # the paper's indoor height: the 1.0 m floor
+    (3.3, math.nan, 1.0),    # outdoor: still the floor
+    (6.0, math.nan, 1.2),    # higher: the same parallax, 20 % of the height
     (3.3, 0.4, 0.4),         # a climb the ground asks for is flown as asked
 ])
 def test_init_climb_keeps_the_parallax_of_the_two_views(height_m, asked_m, climb_m):
@@ -80,13 +81,32 @@ def test_init_retries_then_fails():
     assert init.start(0, 1.0)
     assert not init.start(0, 1.0)  # already running
     assert init.update(100, 1.0).action is InitAction.START
-    assert init.update(200, 1.5).action is InitAction.FINISH  # the 0.5 m climb done
+    assert init.update(200, 2.0).action is InitAction.FINISH  # the 1.0 m climb done
     init.finished(200, False, "no geometry")
     assert init.phase is InitPhase.STREAM and init.attempt == 2
     assert init.update(300, 1.0).action is InitAction.START
-    assert init.update(400, 1.5).action is InitAction.FINISH
+    assert init.update(400, 2.0).action is InitAction.FINISH
     init.finished(400, False, "no geometry")
     assert init.phase is InitPhase.FAILED and "2 attempts" in init.message
+
+
+@pytest.mark.parametrize("climb_m, off_m, done", [
+    (1.0, 0.09, True),    # 10 % of a 1.0 m climb: over
+    (1.0, 0.11, False),   # beyond it: still climbing
+    (0.2, 0.025, True),   # a short climb keeps the 3 cm floor
+    (0.2, 0.035, False),
+])
+def test_init_climb_is_over_within_a_band_relative_to_the_climb(climb_m, off_m, done):
+    # GIVEN a climb held at a height off its target by off_m (turbulence, a biased loop)
+    init = InitProcedure(InitParams(climb_m=climb_m, climb_per_height=0.0, stream_s=0.0,
+                                    settle_s=0.3, timeout_s=60.0))
+    assert init.start(0, 1.4)
+    assert init.update(100, 1.4).action is InitAction.START
+    # WHEN it holds there for a second THEN the second view is taken only within the band
+    acts = [init.update(t, 1.4 + climb_m - off_m).action for t in range(200_000, 1_300_000,
+                                                                           100_000)]
+    assert (InitAction.FINISH in acts) is done
+    assert init.settle_band_m == pytest.approx(max(0.03, 0.1 * climb_m))
 
 
 def test_init_refuses_without_height():

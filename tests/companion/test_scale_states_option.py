@@ -61,3 +61,25 @@ def test_a_ground_clearance_that_is_not_a_length_is_a_usage_error(value, capsys)
         build_parser().parse_args(["--ground-clearance-m", value])
     assert exc.value.code == 2
     assert "--ground-clearance-m" in capsys.readouterr().err
+
+
+def test_the_bias_states_figures_can_be_given_for_another_imu():
+    p = companion_params(build_parser().parse_args(
+        ["--accel-bias-walk", "0.006", "--accel-bias-std", "0.004"]))
+    assert p.ekf.accel_bias_random_walk_mps2_per_sqrts == 0.006
+    assert p.ekf.accel_bias_std_mps2 == 0.004
+    # with six states the given figure wins over the sixth state's
+    six = companion_params(build_parser().parse_args(
+        ["--scale-states", "6", "--accel-bias-walk", "0.002"]))
+    assert six.ekf.accel_bias_random_walk_mps2_per_sqrts == 0.002
+    assert six.ekf.accel_scale_std == SIX_STATE_IMU_FIGURES["accel_scale_std"]
+
+
+@pytest.mark.parametrize(("argv", "word"), [
+    (["--scale-states", "4", "--accel-bias-walk", "0.006"], "bias state"),
+    (["--accel-bias-std", "-1"], "accel_bias_std_mps2"),
+    (["--accel-bias-walk", "nan"], "accel_bias_random_walk"),
+])
+def test_bias_figures_the_filter_cannot_take_are_refused_naming_them(argv, word):
+    with pytest.raises(ValueError, match=word):
+        companion_params(build_parser().parse_args(argv))

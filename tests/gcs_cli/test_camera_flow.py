@@ -44,12 +44,13 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from companion.init_procedure import InitParams  # noqa: E402
 from gcs_cli import cli, plan  # noqa: E402
 from tests.sitl import sitl_up  # noqa: E402
 from wire.px4_modes import mode_name  # noqa: E402
 
 HOVER_M = 1.4  # take-off height [m] (the VSLAM init holds it afterwards)
-INIT_CLIMB_M = 0.5  # the companion's VSLAM init climb (its --climb default, the floor)
+INIT_CLIMB_M = InitParams.climb_m  # the companion's VSLAM init climb (its --climb default)
 SQUARE_M = 0.5  # side of the waypoint square [m]
 VEL_MAX_MPS = 0.3  # MPC_XY_VEL_MAX set by gcs before the mission
 ACC_MAX_MPS2 = 0.5  # MPC_ACC_HOR_MAX: gentle manoeuvres

@@ -274,7 +274,8 @@ def flight_stream(seed, realism, steps=600):
 
 
 def test_a_seed_repeats_bit_for_bit_and_realism_off_is_todays_sim():
-    real = load_realism("pelican_real").without("vehicle")  # the ideal plant under it
+    # the ideal plant and magnetometer under it (sim.mag_realism has its own tests)
+    real = load_realism("pelican_real").without("vehicle", "mag")
     a = flight_stream(1, real)
     assert np.array_equal(a, flight_stream(1, real))
     assert not np.array_equal(a[:, :6], flight_stream(2, real)[:, :6])

@@ -59,7 +59,7 @@ def test_plan_flies_every_experiment_with_the_camera_and_fixed_seeds(tmp_path):
     count = {g: sum(s.group == g for s in specs) for g in groups}
     assert count == {"table1": 6, "fig7": 3, "fig10": 3, "fusion_off": 6, "ratio_scale": 6,
                      "real_full": 6, "real_paper": 6, "ablation_imu": 6, "ablation_baro": 6,
-                     "ablation_camera": 6, "ablation_vehicle": 6}
+                     "ablation_mag": 6, "ablation_camera": 6, "ablation_vehicle": 6}
     assert sorted(s.seed for s in specs if s.group == "table1" and s.env == "outdoor") == [1, 2, 3]
     parser = build_parser()
     for s in specs:
@@ -229,13 +229,13 @@ def test_results_written_from_fake_reports(tmp_path):
     assert res["ablation"]["baro"]["indoor"]["share"]["xy"] == pytest.approx(0.0, abs=1e-9)
     assert "## Ablation: each group of realism effects alone" in md
     # every flight with its seed and the command that reproduces it
-    assert len(res["runs"]) == 60
+    assert len(res["runs"]) == 66  # the plan above: 66 flights (five ablation groups)
     for r in res["runs"]:
         assert r["command"].startswith("sitl run --scenario ") and f"--seed {r['seed']}" in \
             r["command"]
         assert f"`{r['command']}`" in md or r["group"] == "fig7" and r["command"] in md
     assert "(< 20 cm)" in md  # the z push against the paper's claim
-    assert res["meta"]["flights"] == 60 and res["meta"]["wall_s"] >= 0
+    assert res["meta"]["flights"] == 66 and res["meta"]["wall_s"] >= 0
 
 
 def test_a_runner_exception_is_a_failed_flight(tmp_path):
