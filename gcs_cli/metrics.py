@@ -194,6 +194,27 @@ def true_scale(map_height: np.ndarray, true_height_m: np.ndarray, mask: np.ndarr
     return float(np.median(map_height[ok] / true_height_m[ok])) if ok.any() else float("nan")
 
 
+#: the least height range [m] over which :func:`map_height_fit` fits a slope
+MIN_FIT_RANGE_M = 0.3
+
+
+def map_height_fit(map_height: np.ndarray, true_height_m: np.ndarray,
+                   mask: np.ndarray) -> tuple[float, float]:
+    """The map height against the true height over ``mask`` (N,), least squares:
+    ``map_height = slope (true_height - offset)``; returns (slope [map units / m], offset
+    [m]). The slope is the scale the vertical motion shows (what the scale EKF can
+    observe), the offset where the map's ground plane sits against the true ground (0 for a
+    map that is a similarity of the world; :func:`true_scale`, the height ratio, is the
+    slope only then). NaN for both when the finite samples above ``MIN_TRUE_HEIGHT_M``
+    span less than ``MIN_FIT_RANGE_M`` of height."""
+    ok = mask & np.isfinite(map_height) & (true_height_m > MIN_TRUE_HEIGHT_M)
+    h, m = true_height_m[ok], map_height[ok]
+    if h.size < 2 or float(np.ptp(h)) < MIN_FIT_RANGE_M:
+        return float("nan"), float("nan")
+    slope, intercept = np.polyfit(h, m, 1)
+    return float(slope), float(-intercept / slope) if slope != 0 else float("nan")
+
+
 def last_in(values: np.ndarray, mask: np.ndarray) -> float:
     """The last value of ``values`` (N,) where ``mask`` (N,) holds; NaN if nowhere."""
     return float(values[mask][-1]) if mask.any() else float("nan")

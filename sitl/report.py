@@ -33,6 +33,7 @@ from gcs_cli.metrics import (
     hover_rms_m,
     largest_step_m,
     last_in,
+    map_height_fit,
     pressure_bias_true_m,
     scale_convergence,
     scale_error_pct,
@@ -176,7 +177,11 @@ def crashed(t_s: np.ndarray, q: np.ndarray, on_ground: np.ndarray, sc: Scenario,
 class ScaleReport:
     """The visual scale (definitions of :mod:`gcs_cli.metrics`): ``true`` and ``estimate``
     [map units / m], ``error_pct`` [%], ``converged_after_s`` [s from the map],
-    ``error_pct_2s_after_init`` [%], ``initialised_at_s`` [s, sim clock; NaN: no map]."""
+    ``error_pct_2s_after_init`` [%], ``initialised_at_s`` [s, sim clock; NaN: no map];
+    ``height_slope`` [map units / m] and ``height_offset_m`` [m]: the map height's fit
+    against the true height from the map to the landing (:func:`map_height_fit`), with
+    ``error_pct_vs_slope`` [%] the estimate against that slope (NaN where the flight's
+    height range is too small to fit)."""
 
     true: float
     estimate: float
@@ -184,6 +189,9 @@ class ScaleReport:
     converged_after_s: float
     error_pct_2s_after_init: float
     initialised_at_s: float
+    height_slope: float = math.nan
+    height_offset_m: float = math.nan
+    error_pct_vs_slope: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -230,7 +238,7 @@ class CameraReport:
         s, b, v = d["scale"], d["pressure_bias"], d["vslam"]
         off = [_f(c) for c in d["frame_offset_m"]]
         return CameraReport(
-            scale=ScaleReport(**{k: _f(s[k]) for k in _names(ScaleReport)}),
+            scale=ScaleReport(**{k: _f(s.get(k, math.nan)) for k in _names(ScaleReport)}),
             pressure_bias=PressureBiasReport(**{k: _f(b[k]) for k in _names(PressureBiasReport)}),
             vslam=VslamReport(
                 rate_hz=_f(v["rate_hz"]), lost_s=_f(v["lost_s"]),
@@ -285,6 +293,9 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     est = last_in(scale, fin & hover)
     t_map = float(t[tracking][0]) if tracking.any() else float("nan")
     conv, err_2s = scale_convergence(t, scale, lam_true, t_map, sc.land_at_s)
+    flown = tracking & window_mask(t, t_map, sc.land_at_s) if math.isfinite(t_map) else \
+        np.zeros(len(t), bool)
+    slope, offset_m = map_height_fit(col("h_v"), h_true, flown)
     b_true = pressure_bias_true_m(col("baro_alt_m"), h_true, hover)
     b_est = last_in(col("bias_m"), fin & hover)
     sent = col("vision_sent") > 0
@@ -296,7 +307,9 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     return CameraReport(
         scale=ScaleReport(true=lam_true, estimate=est, error_pct=scale_error_pct(est, lam_true),
                           converged_after_s=conv, error_pct_2s_after_init=err_2s,
-                          initialised_at_s=t_map),
+                          initialised_at_s=t_map, height_slope=slope,
+                          height_offset_m=offset_m,
+                          error_pct_vs_slope=scale_error_pct(est, slope)),
         pressure_bias=PressureBiasReport(true_m=b_true, estimate_m=b_est,
                                          error_m=abs(b_est - b_true)),
         vslam=VslamReport(

@@ -18,6 +18,7 @@ from gcs_cli.metrics import (
     frame_registration_m,
     hover_rms_m,
     last_in,
+    map_height_fit,
     scale_convergence,
     scale_error_pct,
     true_scale,
@@ -120,3 +121,26 @@ def test_scale_convergence_from_the_map():
     assert err2 == pytest.approx(1.0, abs=1e-6)  # at 12 s
     conv, err2 = scale_convergence(t, lam, 0.65, math.nan, 20.0)
     assert math.isnan(conv) and math.isnan(err2)
+
+
+@pytest.mark.parametrize("slope, offset_m", [(0.65, 0.0), (0.28, -0.2), (1.3, 0.15)])
+def test_map_height_fit_recovers_slope_and_ground_offset(slope, offset_m):
+    # GIVEN a map whose ground plane sits offset_m above the true ground, flown 1.4-2.5 m
+    h = np.linspace(1.4, 2.5, 200)
+    noise = 1e-3 * np.sin(np.arange(200))  # deterministic, zero-mean wiggle
+    hv = slope * (h - offset_m) + noise
+    s, off = map_height_fit(hv, h, np.ones(200, bool))
+    assert s == pytest.approx(slope, rel=2e-3)
+    assert off == pytest.approx(offset_m, abs=5e-3)
+    # the height ratio is the slope only for a map without offset
+    assert (true_scale(hv, h, np.ones(200, bool)) == pytest.approx(slope, rel=2e-3)) is (
+        offset_m == 0.0)
+
+
+def test_map_height_fit_needs_a_height_range():
+    h = 1.4 + 0.1 * np.sin(np.arange(50))  # a hover: 0.2 m of height at most
+    assert all(math.isnan(x) for x in map_height_fit(0.6 * h, h, np.ones(50, bool)))
+    hv = 0.6 * np.linspace(1, 2, 50)
+    hv[::2] = np.nan  # the NaN frames (not tracking) are left out, not fitted
+    s, off = map_height_fit(hv, np.linspace(1, 2, 50), np.ones(50, bool))
+    assert s == pytest.approx(0.6) and off == pytest.approx(0.0, abs=1e-9)

@@ -93,3 +93,19 @@ def expected_scale_error_pct(run: Path, a_s: float, b_s: float) -> float:
     lam_true = np.median(hv[ok] / h[ok])
     est = lam[hover & np.isfinite(lam)][-1]
     return float(100.0 * abs(est / lam_true - 1.0))
+
+
+def expected_height_slope(run: Path, land_at_s: float) -> float:
+    """From the companion's record: the slope of a straight line (numpy's polyfit, not the
+    code under test) through the map height h_v against the camera's true height, over the
+    tracking frames from the map to ``land_at_s`` more than 0.2 m up."""
+    tt, pt = _truth(run)
+    z = np.load(run / "companion.npz")
+    cols = [str(c) for c in z["columns"]]
+    d = z["data"]
+    t = d[:, cols.index("time_usec")] * 1e-6
+    hv, state = d[:, cols.index("h_v")], d[:, cols.index("vs_state")]
+    h = _camera_height_m(run, t, tt, pt)
+    t_map = t[state == 2][0]
+    ok = (state == 2) & (t >= t_map) & (t < land_at_s) & np.isfinite(hv) & (h > 0.2)
+    return float(np.polyfit(h[ok], hv[ok], 1)[0])

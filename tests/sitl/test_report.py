@@ -24,6 +24,7 @@ import pytest
 from gcs_cli.log_cli import analyze_file
 from sitl.report import FlightReport
 from tests.gcs_cli.truth_check import (
+    expected_height_slope,
     expected_hover_rms_m,
     expected_registration_m,
     expected_scale_error_pct,
@@ -82,6 +83,11 @@ def test_report_figures_are_the_ones_recomputed_from_the_records(camera_run):
     assert abs(expected_hover_rms_m(out, a, b)["z"] - want["z"]) > 0.01
     assert rep["scale"]["error_pct"] == pytest.approx(expected_scale_error_pct(out, a, b),
                                                       abs=SCALE_TOL_PP)
+    # the map height's slope over the flown heights (the init climb and descent span 1 m)
+    slope = expected_height_slope(out, b)
+    assert rep["scale"]["height_slope"] == pytest.approx(slope, rel=1e-3)
+    assert rep["scale"]["error_pct_vs_slope"] == pytest.approx(
+        100 * abs(rep["scale"]["estimate"] / slope - 1), abs=SCALE_TOL_PP)
 
 
 def test_log_analyze_gives_the_reports_figures_on_a_camera_flight(camera_run, analysis):
