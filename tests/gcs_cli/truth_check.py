@@ -77,17 +77,23 @@ def _camera_height_m(run: Path, t: np.ndarray, tt: np.ndarray, pt: np.ndarray) -
     return h - arm_ned[:, 2]
 
 
+def _companion_record(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    """The companion's record: frame times [s], its columns by name, and the camera's true
+    height at each frame [m]."""
+    tt, pt = _truth(run)
+    z = np.load(run / "companion.npz")
+    d = z["data"]
+    col = {str(c): d[:, i] for i, c in enumerate(z["columns"])}
+    t = col["time_usec"] * 1e-6
+    return t, col, _camera_height_m(run, t, tt, pt)
+
+
 def expected_scale_error_pct(run: Path, a_s: float, b_s: float) -> float:
     """From the companion's record: true scale the median over the frames in [a, b) more
     than 0.2 m up of the map height h_v over the true height; the estimate the last finite
     scale in [a, b); the error 100 |estimate / true - 1|."""
-    tt, pt = _truth(run)
-    z = np.load(run / "companion.npz")
-    cols = [str(c) for c in z["columns"]]
-    d = z["data"]
-    t = d[:, cols.index("time_usec")] * 1e-6
-    hv, lam = d[:, cols.index("h_v")], d[:, cols.index("scale")]
-    h = _camera_height_m(run, t, tt, pt)
+    t, col, h = _companion_record(run)
+    hv, lam = col["h_v"], col["scale"]
     hover = (t >= a_s) & (t < b_s)
     ok = hover & np.isfinite(hv) & (h > 0.2)
     lam_true = np.median(hv[ok] / h[ok])
@@ -99,13 +105,8 @@ def expected_height_slope(run: Path, land_at_s: float) -> float:
     """From the companion's record: the slope of a straight line (numpy's polyfit, not the
     code under test) through the map height h_v against the camera's true height, over the
     tracking frames from the map to ``land_at_s`` more than 0.2 m up."""
-    tt, pt = _truth(run)
-    z = np.load(run / "companion.npz")
-    cols = [str(c) for c in z["columns"]]
-    d = z["data"]
-    t = d[:, cols.index("time_usec")] * 1e-6
-    hv, state = d[:, cols.index("h_v")], d[:, cols.index("vs_state")]
-    h = _camera_height_m(run, t, tt, pt)
+    t, col, h = _companion_record(run)
+    hv, state = col["h_v"], col["vs_state"]
     t_map = t[state == 2][0]
     ok = (state == 2) & (t >= t_map) & (t < land_at_s) & np.isfinite(hv) & (h > 0.2)
     return float(np.polyfit(h[ok], hv[ok], 1)[0])
