@@ -337,6 +337,7 @@ class ResetReport:
     position_jump_m: float
     truth_excursion_m: float
     vision_back_after_s: float
+    truth_excursion_xy_m: float = math.nan
 
 
 def reset_metrics(reset_at_s: float, tlog: Path, t_truth_s: np.ndarray,
@@ -344,14 +345,17 @@ def reset_metrics(reset_at_s: float, tlog: Path, t_truth_s: np.ndarray,
                   window_s: float = 8.0) -> ResetReport:
     """What followed a VSLAM reset at ``reset_at_s``: the largest step of the autopilot's
     position estimate between consecutive LOCAL_POSITION_NED samples (a jump on the
-    re-initialisation shows here), the truth's largest excursion from where it was, and
-    when the vision came back."""
+    re-initialisation shows here), the truth's largest excursion from where it was (3-D,
+    the re-initialisation's climb included, and horizontal alone), and when the vision came
+    back."""
     t, p = read_local_positions(tlog)
     m = (t >= reset_at_s - 0.5) & (t <= reset_at_s + window_s)
     i0 = int(np.searchsorted(t_truth_s, reset_at_s))
     mt = (t_truth_s >= reset_at_s) & (t_truth_s <= reset_at_s + window_s)
-    exc = (np.linalg.norm(pos_truth_ned_m[mt] - pos_truth_ned_m[min(i0, len(t_truth_s) - 1)],
-                          axis=1) if mt.any() else np.zeros(0))
+    moved = (pos_truth_ned_m[mt] - pos_truth_ned_m[min(i0, len(t_truth_s) - 1)]
+             if mt.any() else np.zeros((0, 3)))
+    exc = np.linalg.norm(moved, axis=1)
+    exc_xy = np.linalg.norm(moved[:, :2], axis=1)
     back = float("nan")
     if companion_npz is not None and companion_npz.exists():
         z = np.load(companion_npz)
@@ -365,7 +369,8 @@ def reset_metrics(reset_at_s: float, tlog: Path, t_truth_s: np.ndarray,
     return ResetReport(at_s=reset_at_s,
                        position_jump_m=largest_step_m(p[m]),
                        truth_excursion_m=float(exc.max()) if exc.size else float("nan"),
-                       vision_back_after_s=back)
+                       vision_back_after_s=back,
+                       truth_excursion_xy_m=float(exc_xy.max()) if exc.size else float("nan"))
 
 
 @dataclass(frozen=True)
@@ -439,7 +444,7 @@ class FlightReport:
             stop_reason=str(d["stop_reason"]), tlog=str(d["tlog"]),
             mavlink_hil_parse_errors=int(d["mavlink_hil_parse_errors"]),
             camera=CameraReport.from_dict(d) if "scale" in d else None,
-            vslam_reset=(ResetReport(**{k: _f(r[k]) for k in _names(ResetReport)})
+            vslam_reset=(ResetReport(**{k: _f(r.get(k, math.nan)) for k in _names(ResetReport)})
                          if r is not None else None),
             extra={k: v for k, v in d.items() if k not in known})
 

@@ -18,6 +18,8 @@ import sys
 
 import pytest
 
+from companion.init_procedure import InitParams
+
 
 def fly(out, *extra, scenario="scenarios/hover_indoor.json"):
     argv = [sys.executable, "-m", "sitl.launcher", "run", "--scenario", scenario,
@@ -67,7 +69,10 @@ def test_vslam_reset_in_flight_does_not_jump(reset):
     assert not reset["crashed"], reset["crash_reason"]
     assert r["position_jump_m"] < 0.1
     assert r["vision_back_after_s"] < 4.0
-    assert r["truth_excursion_m"] < 0.5  # the re-init climb (0.3 m) and back
+    # the vehicle climbs for the second view (InitParams.climb_m) and comes back, but does
+    # not wander: horizontally it stays within 0.3 m, and it climbs no more than 0.2 m over
+    assert r["truth_excursion_xy_m"] < 0.3
+    assert r["truth_excursion_m"] < InitParams.climb_m + 0.2
     assert reset["stop_reason"].endswith("landed and disarmed")
 
 
