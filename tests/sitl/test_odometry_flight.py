@@ -5,7 +5,7 @@ GIVEN `sitl run --vision camera --seed 1 --speed 0 --isolated --vslam-reset-at 4
       `--vision-msg odometry` and once with the default VISION_POSITION_ESTIMATE
 WHEN the runs' report.json and tlogs are read
 THEN on ODOMETRY the vehicle hovers (x/y RMS under 1 cm, z under 15 cm: the window holds
-     the reset's 0.3 m re-initialisation climb), the tlog holds the companion's ODOMETRY
+     the reset's 0.5 m re-initialisation climb), the tlog holds the companion's ODOMETRY
      (LOCAL_NED, BODY_FRD, VIO, quality 1-100) and no VPE, the VSLAM reset takes the
      ODOMETRY reset_counter from 0 to 1 and the autopilot's estimate steps by under 5 cm;
      `gcs log analyze` reads the vision from the ODOMETRY;
@@ -31,6 +31,7 @@ XY_RMS_MAX_M = 0.01
 Z_RMS_MAX_M = 0.15
 RESET_JUMP_MAX_M = 0.05
 REL_TOL = 0.10
+RESET_CLIMB_M = 0.5
 
 
 def fly(tmp: Path, vision_msg: str) -> tuple[dict, Path]:
@@ -43,6 +44,10 @@ def fly(tmp: Path, vision_msg: str) -> tuple[dict, Path]:
                         "--world", "ideal",  # bounded in the ideal world (not the default)
                         "--vision", "camera", "--seed", "1", "--speed", "0", "--isolated",
                         "--vslam-reset-at", "4", "--vision-msg", vision_msg,
+                        # the bounds below are for a 0.5 m re-initialisation climb inside the
+                        # 12 s hover window (the default is 1.0 m since 8cce6fd: 0.31 m z
+                        # RMS); what is tested here is the message, not the climb
+                        f"--companion-arg=--climb={RESET_CLIMB_M}",
                         "--out", str(out)],
                        capture_output=True, text=True, timeout=600, cwd=REPO)
     assert r.returncode == 0, r.stderr[-3000:]
