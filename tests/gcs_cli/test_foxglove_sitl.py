@@ -273,7 +273,8 @@ def test_scene_holds_the_vslam_map_on_the_ground(served):
     assert float(np.median(np.hypot(*(pts[:, :2] - here[:2]).T))) < 5.0
     kf = [a["position"] for a in ents["keyframes"]["arrows"]]
     assert len(kf) >= 2
-    assert all(-cf.HOVER_M - 1.0 < p[2] < -0.5 for p in kf), kf  # at flying height
+    # at flying height: the hover's, and the init climb's second view above it
+    assert all(-cf.HOVER_M - cf.INIT_CLIMB_M - 0.3 < p[2] < -0.5 for p in kf), kf
 
 
 def test_vision_pose_and_setpoint_are_where_the_vehicle_hovers(served):
