@@ -150,8 +150,8 @@ def companion_params(args: argparse.Namespace) -> CompanionParams:
                 "accel_bias_random_walk_mps2_per_sqrts"],
             accel_scale_std=SIX_STATE_IMU_FIGURES["accel_scale_std"]))
     overrides = {name: value for name, value in (
-        ("accel_bias_random_walk_mps2_per_sqrts", getattr(args, "accel_bias_walk", None)),
-        ("accel_bias_std_mps2", getattr(args, "accel_bias_std", None))) if value is not None}
+        ("accel_bias_random_walk_mps2_per_sqrts", args.accel_bias_walk),
+        ("accel_bias_std_mps2", args.accel_bias_std)) if value is not None}
     if overrides:
         if args.scale_states == 4:
             raise ValueError("--accel-bias-walk / --accel-bias-std need the bias state "

@@ -104,22 +104,21 @@ def realise_mag(cfg: MagRealism, earth_field_gauss: float,
     u_s = rng.uniform(-1.0, 1.0, 6)
     d = rng.standard_normal(3)
     u_k = rng.random()
-    h = (tuple(float(x) for x in cfg.hard_iron_tolerance_gauss * u_h)
-         if cfg.hard_iron_enabled else (0.0, 0.0, 0.0))
+    zero: Vec3 = (0.0, 0.0, 0.0)
+    h = _vec3(cfg.hard_iron_tolerance_gauss * u_h) if cfg.hard_iron_enabled else zero
     if cfg.soft_iron_enabled:
         a = cfg.soft_iron_tolerance * u_s
-        s = ((float(a[0]), float(a[3]), float(a[4])),
-             (float(a[3]), float(a[1]), float(a[5])),
-             (float(a[4]), float(a[5]), float(a[2])))
+        s = (_vec3(a[[0, 3, 4]]), _vec3(a[[3, 1, 5]]), _vec3(a[[4, 5, 2]]))
     else:
-        s = ((0.0,) * 3,) * 3
+        s = (zero, zero, zero)
     n = float(np.linalg.norm(d))
-    if cfg.interference_enabled and n > 0.0:
-        size = u_k * cfg.interference_at_reference * earth_field_gauss
-        k = tuple(float(x) for x in d / n * size)
-    else:
-        k = (0.0, 0.0, 0.0)
-    return RealisedMag(h, s, k)  # type: ignore[arg-type]
+    k = (_vec3(d / n * (u_k * cfg.interference_at_reference * earth_field_gauss))
+         if cfg.interference_enabled and n > 0.0 else zero)
+    return RealisedMag(h, s, k)
+
+
+def _vec3(a: np.ndarray) -> Vec3:
+    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 class RealisticMag:
@@ -149,18 +148,14 @@ class RealisticMag:
     def apply(self, m_frd_gauss: Vec3, shaft_power_w: float,
               current_a: float | None = None) -> Vec3:
         """The reading [gauss, body FRD] with the seed's errors at this load."""
-        s, h, k = self.draw.soft_iron, self.draw.hard_iron_frd_gauss, \
-            self.draw.interference_frd_gauss
+        (s0, s1, s2), h, k = (self.draw.soft_iron, self.draw.hard_iron_frd_gauss,
+                              self.draw.interference_frd_gauss)
         x, y, z = m_frd_gauss
         r = self.relative_current(shaft_power_w, current_a)
         self.interference_frd_gauss = (k[0] * r, k[1] * r, k[2] * r)
-        out = []
-        for i in range(3):
-            si = s[i]
-            out.append((1.0 + si[i]) * (x, y, z)[i]
-                       + sum(si[j] * (x, y, z)[j] for j in range(3) if j != i)
-                       + h[i] + k[i] * r)
-        return (out[0], out[1], out[2])
+        return ((1.0 + s0[0]) * x + (s0[1] * y + s0[2] * z) + h[0] + k[0] * r,
+                (1.0 + s1[1]) * y + (s1[0] * x + s1[2] * z) + h[1] + k[1] * r,
+                (1.0 + s2[2]) * z + (s2[0] * x + s2[1] * y) + h[2] + k[2] * r)
 
 
 def reference_shaft_power_w(torque_coeffs_nm_per_rad2s2: tuple[float, ...] | list[float],

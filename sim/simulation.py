@@ -7,7 +7,6 @@ the next 1 ms. The daemon (``sim.daemon``) moves these over PX4's simulator prot
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -168,12 +167,7 @@ class Simulation:
         battery = self.rotors.battery if isinstance(self.rotors, RealisticRotors) else None
         if battery is None:
             return p_w, None
-        spec = battery.spec
-        e = spec.full_voltage_v
-        p_load = p_w / spec.efficiency
-        disc = e * e - 4.0 * spec.pack_resistance_ohm * p_load
-        v = 0.5 * (e + math.sqrt(disc)) if disc > 0.0 else 0.5 * e
-        return p_w, p_load / v
+        return p_w, battery.spec.load_point(p_w, 1.0)[1]  # a full pack
 
     def _load(self) -> tuple[float, float | None]:
         """The rotors' shaft power now [W] and the pack's current [A] (None: no battery)."""

@@ -81,6 +81,17 @@ class BatterySpec:
         return (self.cells * self.series_resistance_ohm * self.reference_capacity_ah
                 / self.capacity_ah)
 
+    def load_point(self, shaft_power_w: float, soc: float) -> tuple[float, float]:
+        """(terminal voltage [V], current [A]) drawing ``shaft_power_w`` [W] (over the
+        efficiency) at state of charge ``soc``: ``V = E - R I`` with ``I = P / V`` gives
+        ``V = (E + sqrt(E^2 - 4 R P)) / 2``; a load beyond the pack's maximum power
+        ``E^2 / 4R`` is held at that point (``V = E/2``)."""
+        e = self.cells * self.cell_ocv_v(soc)
+        p = max(0.0, shaft_power_w) / self.efficiency
+        disc = e * e - 4.0 * self.pack_resistance_ohm * p
+        v = 0.5 * (e + math.sqrt(disc)) if disc > 0.0 else 0.5 * e
+        return v, (p / v if v > 0.0 else 0.0)
+
     @property
     def full_voltage_v(self) -> float:
         """The pack's open-circuit voltage at full charge [V] (omega_max holds there)."""
@@ -264,20 +275,12 @@ class Battery:
         self.soc = spec.initial_soc
         self.voltage_v = spec.cells * spec.cell_ocv_v(self.soc)
         self.current_a = 0.0
-        self._r_ohm = spec.pack_resistance_ohm
         self._as_per_soc = 3600.0 * spec.capacity_ah
 
     def update(self, dt_s: float, shaft_power_w: float) -> float:
-        """Draw ``shaft_power_w`` [W] for ``dt_s`` [s]; returns the terminal voltage [V].
-
-        ``V = E - R I`` with ``I = P / V`` gives ``V = (E + sqrt(E^2 - 4 R P)) / 2``; a load
-        beyond the pack's maximum power ``E^2 / 4R`` is held at that point (``V = E/2``)."""
-        s = self.spec
-        e = s.cells * s.cell_ocv_v(self.soc)
-        p = max(0.0, shaft_power_w) / s.efficiency
-        disc = e * e - 4.0 * self._r_ohm * p
-        v = 0.5 * (e + math.sqrt(disc)) if disc > 0.0 else 0.5 * e
-        i = p / v if v > 0.0 else 0.0
+        """Draw ``shaft_power_w`` [W] for ``dt_s`` [s]; returns the terminal voltage [V]
+        (:meth:`BatterySpec.load_point`)."""
+        v, i = self.spec.load_point(shaft_power_w, self.soc)
         self.voltage_v, self.current_a = v, i
         self.soc = max(0.0, self.soc - i * dt_s / self._as_per_soc)
         return v
@@ -322,8 +325,6 @@ class RealisticRotors:
                 raise ValueError("vehicle.inflow needs the airframe's rotor.diameter_in")
             self._inflow = [InflowThrust(k, radius_m, cfg.propeller_pitch_m,
                                          cfg.inflow_air_density_kg_m3) for k in self._kt]
-        #: each rotor's thrust over k_t omega^2 from the inflow (1 without the effect)
-        self.inflow_ratio: list[float] = [1.0] * n
         self._v_full = cfg.battery.full_voltage_v
         self.omega_rad_s: list[float] = [0.0] * n
         self.thrust_n: list[float] = [0.0] * n
@@ -384,9 +385,7 @@ class RealisticRotors:
             t = self._kt[i] * w * w
             if inflow is not None:
                 px, py, pz, climb = hub_air[i]
-                r_i = inflow[i].ratio(climb, math.sqrt(px * px + py * py + pz * pz), w)
-                self.inflow_ratio[i] = r_i
-                t *= r_i
+                t *= inflow[i].ratio(climb, math.sqrt(px * px + py * py + pz * pz), w)
             th[i] = t if noise is None else t * (1.0 + noise[i])
             q = self._kq[i] * w * w
             power += q * w
