@@ -56,7 +56,9 @@ __all__ = [
     "AXES", "RECOVERY_S", "SETTLE_BAND_M", "OVERSHOOT_WINDOW_S", "PRE_ONSET_S",
     "MIN_TRUE_HEIGHT_M", "SCALE_BAND", "Response", "rms", "window_mask", "hover_rms_m",
     "disturbance_response", "at_or_after", "frame_registration_m", "true_scale", "last_in",
-    "scale_error_pct", "scale_convergence", "pressure_bias_true_m", "scale_rms_error_pct",
+    "scale_error_pct", "scale_convergence", "band_convergence", "bias_convergence",
+    "BIAS_BAND_M", "BIAS_TRUTH_HALF_WINDOW_S", "pressure_bias_track_m",
+    "pressure_bias_true_m", "scale_rms_error_pct",
     "time_in_s", "largest_step_m", "camera_height_up_m",
 ]
 
@@ -67,6 +69,14 @@ OVERSHOOT_WINDOW_S = 1.5  # overshoot: the far-side excursion this long after th
 PRE_ONSET_S = 1.0  # the error's baseline: its mean over this long before the onset [s]
 MIN_TRUE_HEIGHT_M = 0.2  # the true scale uses samples this far above the ground [m]
 SCALE_BAND = 0.02  # the scale has converged once its relative error stays below this
+#: the pressure bias has converged once its error stays below this [m]: one reading's noise
+#: (the MS5611's 1.2 Pa RMS at its highest resolution, about 0.10 m of altitude), which
+#: every height pair the EKF has averaged must beat
+BIAS_BAND_M = 0.10
+#: half the window [s] over which the pressure bias's truth at a time is averaged
+#: (:func:`pressure_bias_track_m`): 2 s hold about 100 readings at 50 Hz (their mean 1 cm
+#: from the truth) while the sensor drifts about 2 cm (the MS5611 figure's 0.15 Pa/sqrt(s))
+BIAS_TRUTH_HALF_WINDOW_S = 2.0
 
 
 def rms(a: np.ndarray) -> float:
@@ -225,24 +235,21 @@ def scale_error_pct(estimate: float, true: float) -> float:
     return 100.0 * abs(estimate / true - 1.0)
 
 
-def scale_convergence(t_s: np.ndarray, scale: np.ndarray, lam_true: float, t_map_s: float,
-                      end_s: float, band: float = SCALE_BAND) -> tuple[float, float]:
-    """How fast the scale estimate ``scale`` (N,) at times ``t_s`` [s] (N,) reached the
-    true scale ``lam_true``, counted from the map's initialisation ``t_map_s`` [s] to
+def band_convergence(t_s: np.ndarray, error: np.ndarray, t_map_s: float, end_s: float,
+                     band: float) -> tuple[float, float]:
+    """How fast an error ``error`` (N,) at times ``t_s`` [s] (N,) came inside ``band`` (the
+    error's unit) for good, counted from the map's initialisation ``t_map_s`` [s] to
     ``end_s`` [s] (the landing command).
 
     Returns ``converged_after_s``: from ``t_map_s`` to the first sample after which the
-    relative error stays under ``band`` (default ``SCALE_BAND``, the report's 2 %; ``sitl
-    experiments``' Fig. 7 also reports 5 %) until ``end_s`` (0 if it always did, NaN if it
-    never settled or there is no map; a sample without an estimate counts as outside), and
-    ``error_pct_2s_after_init``: the error [%] at the first finite estimate 2 s after
-    ``t_map_s`` (NaN without one).
+    error stays under ``band`` until ``end_s`` (0 if it always did, NaN if it never settled
+    or there is no map; a NaN error, a sample without an estimate, counts as outside), and
+    the error at the first finite one 2 s after ``t_map_s`` (NaN without one).
     """
-    rel = np.abs(scale / lam_true - 1.0)
-    fin = np.isfinite(scale)
+    fin = np.isfinite(error)
     have_map = bool(np.isfinite(t_map_s))
     flying = (t_s >= t_map_s) & (t_s < end_s) if have_map else np.zeros(len(t_s), bool)
-    bad = np.flatnonzero(~(rel < band) & flying)
+    bad = np.flatnonzero(~(error < band) & flying)
     at2 = np.flatnonzero((t_s >= t_map_s + 2.0) & fin) if have_map else np.zeros(0, np.int64)
     if not flying.any():
         conv = float("nan")
@@ -252,8 +259,47 @@ def scale_convergence(t_s: np.ndarray, scale: np.ndarray, lam_true: float, t_map
         conv = float(t_s[bad[-1] + 1] - t_map_s)
     else:
         conv = float("nan")
-    err_2s = 100.0 * float(rel[at2[0]]) if len(at2) else float("nan")
-    return conv, err_2s
+    return conv, float(error[at2[0]]) if len(at2) else float("nan")
+
+
+def scale_convergence(t_s: np.ndarray, scale: np.ndarray, lam_true: float, t_map_s: float,
+                      end_s: float, band: float = SCALE_BAND) -> tuple[float, float]:
+    """How fast the scale estimate ``scale`` (N,) at times ``t_s`` [s] (N,) reached the
+    true scale ``lam_true`` (:func:`band_convergence` on the relative error, from the map
+    ``t_map_s`` [s] to ``end_s`` [s]): ``converged_after_s`` with the relative ``band``
+    (default ``SCALE_BAND``, the report's 2 %; ``sitl experiments``' Fig. 7 also reports
+    5 %) and ``error_pct_2s_after_init`` [%]."""
+    conv, rel_2s = band_convergence(t_s, np.abs(scale / lam_true - 1.0), t_map_s, end_s, band)
+    return conv, 100.0 * rel_2s
+
+
+def pressure_bias_track_m(t_s: np.ndarray, baro_alt_m: np.ndarray, true_height_m: np.ndarray,
+                          half_window_s: float = BIAS_TRUTH_HALF_WINDOW_S) -> np.ndarray:
+    """The pressure sensor's true bias at each time ``t_s`` [s] (N,, increasing): the mean
+    of the pressure altitude [m] (N,) minus the true height [m] (N,) over the finite samples
+    within ``half_window_s`` [s] either side (NaN where none). The bias drifts (the sensor's
+    random walk), so the EKF's estimate at a time is compared with the bias then, not with
+    a mean over the whole hover; the window averages the white noise down."""
+    e = baro_alt_m - true_height_m
+    fin = np.isfinite(e)
+    csum = np.concatenate(([0.0], np.cumsum(np.where(fin, e, 0.0))))
+    cnt = np.concatenate(([0], np.cumsum(fin)))
+    lo = np.searchsorted(t_s, t_s - half_window_s, side="left")
+    hi = np.searchsorted(t_s, t_s + half_window_s, side="right")
+    n = cnt[hi] - cnt[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, (csum[hi] - csum[lo]) / np.maximum(n, 1), np.nan)
+
+
+def bias_convergence(t_s: np.ndarray, bias_m: np.ndarray, b_true_m: np.ndarray | float,
+                     t_map_s: float, end_s: float, band_m: float = BIAS_BAND_M
+                     ) -> tuple[float, float]:
+    """How fast the pressure-bias estimate ``bias_m`` (N,) [m] at times ``t_s`` [s] (N,)
+    reached the true bias ``b_true_m`` [m] (N,, :func:`pressure_bias_track_m`, or one
+    value): ``converged_after_s`` [s from the map ``t_map_s``, to ``end_s``] with ``band_m``
+    (default ``BIAS_BAND_M``) and the error [m] 2 s after the map
+    (:func:`band_convergence`)."""
+    return band_convergence(t_s, np.abs(bias_m - b_true_m), t_map_s, end_s, band_m)
 
 
 def pressure_bias_true_m(baro_alt_m: np.ndarray, true_height_m: np.ndarray,

@@ -27,6 +27,7 @@ from gcs_cli.metrics import (
     AXES,
     RECOVERY_S,
     at_or_after,
+    bias_convergence,
     camera_height_up_m,
     disturbance_response,
     frame_registration_m,
@@ -34,6 +35,7 @@ from gcs_cli.metrics import (
     largest_step_m,
     last_in,
     map_height_fit,
+    pressure_bias_track_m,
     pressure_bias_true_m,
     scale_convergence,
     scale_error_pct,
@@ -196,11 +198,17 @@ class ScaleReport:
 
 @dataclass(frozen=True)
 class PressureBiasReport:
-    """The pressure-height bias: true and EKF estimate and their difference [m]."""
+    """The pressure-height bias: true and EKF estimate and their difference [m];
+    ``converged_after_s`` [s from the map] and ``error_m_2s_after_init`` [m]: when the
+    estimate came within :data:`gcs_cli.metrics.BIAS_BAND_M` of the bias at each frame (the
+    drifting truth, :func:`gcs_cli.metrics.pressure_bias_track_m`) for good, and its error
+    2 s after the map (:func:`gcs_cli.metrics.bias_convergence`)."""
 
     true_m: float
     estimate_m: float
     error_m: float
+    converged_after_s: float = math.nan
+    error_m_2s_after_init: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -298,6 +306,9 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
     slope, offset_m = map_height_fit(col("h_v"), h_true, flown)
     b_true = pressure_bias_true_m(col("baro_alt_m"), h_true, hover)
     b_est = last_in(col("bias_m"), fin & hover)
+    b_conv, b_err_2s = bias_convergence(
+        t, col("bias_m"), pressure_bias_track_m(t, col("baro_alt_m"), h_true), t_map,
+        sc.land_at_s)
     sent = col("vision_sent") > 0
     vpe = np.column_stack([col("vpe_x"), col("vpe_y"), col("vpe_z")])
     offset = frame_registration_m(p_true, vpe, hover & sent)
@@ -311,7 +322,8 @@ def camera_metrics(companion_npz: Path, t_truth_s: np.ndarray, pos_truth_ned_m: 
                           height_offset_m=offset_m,
                           error_pct_vs_slope=scale_error_pct(est, slope)),
         pressure_bias=PressureBiasReport(true_m=b_true, estimate_m=b_est,
-                                         error_m=abs(b_est - b_true)),
+                                         error_m=abs(b_est - b_true), converged_after_s=b_conv,
+                                         error_m_2s_after_init=b_err_2s),
         vslam=VslamReport(
             rate_hz=float(after.sum() / span) if span > 0 else float("nan"),
             lost_s=time_in_s(t, qual == VS_QUAL_CODES["lost"], after),

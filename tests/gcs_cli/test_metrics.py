@@ -13,12 +13,15 @@ import numpy as np
 import pytest
 
 from gcs_cli.metrics import (
+    BIAS_BAND_M,
     at_or_after,
+    bias_convergence,
     disturbance_response,
     frame_registration_m,
     hover_rms_m,
     last_in,
     map_height_fit,
+    pressure_bias_track_m,
     scale_convergence,
     scale_error_pct,
     true_scale,
@@ -121,6 +124,54 @@ def test_scale_convergence_from_the_map():
     assert err2 == pytest.approx(1.0, abs=1e-6)  # at 12 s
     conv, err2 = scale_convergence(t, lam, 0.65, math.nan, 20.0)
     assert math.isnan(conv) and math.isnan(err2)
+
+
+@pytest.mark.parametrize(("late_err_m", "band_m", "conv_s"), [
+    (0.03, BIAS_BAND_M, 1.5),   # 0.3 m off until 11.5 s, then 3 cm: in the 0.1 m band
+    (0.03, 0.5, 0.0),           # always inside a 0.5 m band
+    (0.15, BIAS_BAND_M, math.nan),  # 15 cm off to the end: never
+])
+def test_bias_convergence_from_the_map(late_err_m, band_m, conv_s):
+    # Map at 10 s; the bias estimate is 0.3 m off until 11.5 s, then late_err_m off (below
+    # the truth) to the landing at 20 s; NaN before the map.
+    t = np.arange(9.0, 22.0, 0.1)
+    b = np.where(t < 11.5 - 1e-9, 1.7 + 0.3, 1.7 - late_err_m)
+    b[t < 10.0 - 1e-9] = np.nan
+    conv, err2 = bias_convergence(t, b, 1.7, 10.0, 20.0, band_m)
+    if math.isnan(conv_s):
+        assert math.isnan(conv)
+    else:
+        assert conv == pytest.approx(conv_s, abs=1e-9)
+    assert err2 == pytest.approx(late_err_m, abs=1e-9)  # at 12 s
+    conv, err2 = bias_convergence(t, b, 1.7, math.nan, 20.0)
+    assert math.isnan(conv) and math.isnan(err2)
+
+
+@pytest.mark.parametrize("half_window_s", [0.5, 2.0])
+def test_the_bias_track_follows_a_drifting_bias_and_skips_missing_readings(half_window_s):
+    # GIVEN pressure readings at 10 Hz whose bias drifts 1 cm/s from 1.7 m, with a
+    # deterministic zero-mean wiggle and every 7th reading missing, over a height that moves
+    t = np.round(np.arange(0.0, 30.0, 0.1), 6)
+    h = 2.0 + 0.3 * np.sin(0.5 * t)
+    bias = 1.7 + 0.01 * t
+    wiggle = 0.05 * np.where(np.arange(t.size) % 2 == 0, 1.0, -1.0)
+    baro = h + bias + wiggle
+    baro[::7] = np.nan
+    # WHEN the truth is taken over the window
+    track = pressure_bias_track_m(t, baro, h, half_window_s)
+    # THEN away from the ends it is the drifting bias, to the wiggle's share left over and
+    # the drift's curvature-free mean (a linear drift averages to its centre value)
+    inner = (t > half_window_s + 0.1) & (t < t[-1] - half_window_s - 0.1)
+    n = 2 * half_window_s / 0.1
+    assert np.all(np.abs(track[inner] - bias[inner]) < 0.05 / n * 3 + 0.01 * 0.1)
+    assert np.all(np.isfinite(track))
+    # and a window with no finite reading gives NaN
+    assert np.isnan(pressure_bias_track_m(t[:3], np.full(3, np.nan), h[:3], 0.05)).all()
+
+
+def test_the_bias_band_is_one_ms5611_readings_noise():
+    # 1.2 Pa (the airframe's MS5611 figure) at sea-level density: 1.2 / (1.225 * 9.80665)
+    assert BIAS_BAND_M == pytest.approx(1.2 / (1.225 * 9.80665), abs=0.005)
 
 
 @pytest.mark.parametrize("slope, offset_m", [(0.65, 0.0), (0.28, -0.2), (1.3, 0.15)])

@@ -110,3 +110,30 @@ def expected_height_slope(run: Path, land_at_s: float) -> float:
     t_map = t[state == 2][0]
     ok = (state == 2) & (t >= t_map) & (t < land_at_s) & np.isfinite(hv) & (h > 0.2)
     return float(np.polyfit(h[ok], hv[ok], 1)[0])
+
+
+def expected_bias_convergence(run: Path, b_s: float, band_m: float,
+                              half_window_s: float) -> tuple[float, float]:
+    """From the companion's record: the true pressure bias at each frame the mean, over the
+    frames within ``half_window_s`` of it, of the pressure altitude minus the camera's true
+    height; the time from the map (the first tracking frame) after which the EKF's bias stays
+    within ``band_m`` of it until ``b_s`` (0: always; NaN: never), and its error [m] at the
+    first frame 2 s after the map with a finite estimate (a loop written out here, not the
+    code under test)."""
+    t, col, h = _companion_record(run)
+    baro, bias, state = col["baro_alt_m"], col["bias_m"], col["vs_state"]
+    e = baro - h
+    truth = np.array([np.nanmean(np.where(np.abs(t - ti) <= half_window_s, e, np.nan))
+                      for ti in t])
+    t_map = float(t[state == 2][0])
+    err = np.abs(bias - truth)
+    after = (t >= t_map) & (t < b_s)
+    outside = [i for i in np.flatnonzero(after) if not err[i] < band_m]
+    if not outside:
+        conv = 0.0
+    elif outside[-1] + 1 < len(t) and after[outside[-1] + 1]:
+        conv = float(t[outside[-1] + 1] - t_map)
+    else:
+        conv = float("nan")
+    at2 = [i for i in range(len(t)) if t[i] >= t_map + 2.0 and np.isfinite(bias[i])]
+    return conv, float(err[at2[0]])

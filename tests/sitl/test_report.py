@@ -22,8 +22,10 @@ import numpy as np
 import pytest
 
 from gcs_cli.log_cli import analyze_file
+from gcs_cli.metrics import BIAS_BAND_M, BIAS_TRUTH_HALF_WINDOW_S
 from sitl.report import FlightReport
 from tests.gcs_cli.truth_check import (
+    expected_bias_convergence,
     expected_height_slope,
     expected_hover_rms_m,
     expected_registration_m,
@@ -88,6 +90,16 @@ def test_report_figures_are_the_ones_recomputed_from_the_records(camera_run):
     assert rep["scale"]["height_slope"] == pytest.approx(slope, rel=1e-3)
     assert rep["scale"]["error_pct_vs_slope"] == pytest.approx(
         100 * abs(rep["scale"]["estimate"] / slope - 1), abs=SCALE_TOL_PP)
+    # the pressure bias: when it came within one reading's noise of the drifting truth
+    conv, err_2s = expected_bias_convergence(out, b, BIAS_BAND_M, BIAS_TRUTH_HALF_WINDOW_S)
+    pb = rep["pressure_bias"]
+    # (the truth here interpolates the truth record, the report takes the sample at or
+    # after each frame: they differ by well under a millimetre)
+    assert pb["error_m_2s_after_init"] == pytest.approx(err_2s, abs=2e-3)
+    if np.isnan(conv):
+        assert np.isnan(pb["converged_after_s"])
+    else:
+        assert pb["converged_after_s"] == pytest.approx(conv, abs=0.11)  # a frame
 
 
 def test_log_analyze_gives_the_reports_figures_on_a_camera_flight(camera_run, analysis):
