@@ -785,9 +785,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scale EKF states: 5 (p_z, v_z, lambda, b and the residual vertical "
                         "accelerometer bias, default), 6 (and the accelerometer's scale error, "
                         "with the MPU-6000's figures) or 4 (the paper's, Sec. IV-C)")
-    p.add_argument("--accel-bias-prior", default="since-rest", choices=["since-rest", "fixed"],
-                   help="the accelerometer bias's prior at the map: grown by its random walk "
-                        "since the rest mean was read (default) or the EKF's fixed prior")
+    p.add_argument("--accel-bias-prior", default="fixed", choices=["since-rest", "fixed"],
+                   help="the accelerometer bias's prior at the map: the EKF's fixed prior "
+                        "(default) or grown by its random walk since the rest mean was read")
     p.add_argument("--accel-bias-walk", type=float, default=None, metavar="MPS2_PER_SQRTS",
                    help="random walk of the accelerometer-bias state [m/s^2/sqrt(s)] "
                         "(default: the EKF's; the IMU's published bias figure for another "
