@@ -247,7 +247,8 @@ class CameraReport:
         off = [_f(c) for c in d["frame_offset_m"]]
         return CameraReport(
             scale=ScaleReport(**{k: _f(s.get(k, math.nan)) for k in _names(ScaleReport)}),
-            pressure_bias=PressureBiasReport(**{k: _f(b[k]) for k in _names(PressureBiasReport)}),
+            pressure_bias=PressureBiasReport(**{k: _f(b.get(k, math.nan))
+                                                for k in _names(PressureBiasReport)}),
             vslam=VslamReport(
                 rate_hz=_f(v["rate_hz"]), lost_s=_f(v["lost_s"]),
                 keyframes_max=int(v["keyframes_max"]), vision_sent=int(v["vision_sent"]),

@@ -73,6 +73,25 @@ def test_report_json_round_trips_through_the_typed_report(camera_run):
     assert list(fr.to_dict()) == list(rep)
 
 
+def test_a_report_written_before_the_bias_convergence_figures_still_loads(camera_run):
+    # GIVEN a report.json from before pressure_bias.converged_after_s (and the scale's
+    # height slope) were written
+    rep, out = camera_run
+    old = json.loads((out / "report.json").read_text())
+    for key in ("converged_after_s", "error_m_2s_after_init"):
+        del old["pressure_bias"][key]
+    for key in ("height_slope", "height_offset_m", "error_pct_vs_slope"):
+        del old["scale"][key]
+    # WHEN it is read into the typed report
+    cam = FlightReport.from_dict(old).camera
+    # THEN the figures it has are kept and the missing ones are NaN (not set)
+    assert cam is not None
+    assert cam.pressure_bias.error_m == rep["pressure_bias"]["error_m"]
+    assert np.isnan(cam.pressure_bias.converged_after_s)
+    assert np.isnan(cam.pressure_bias.error_m_2s_after_init)
+    assert np.isnan(cam.scale.height_slope)
+
+
 def test_report_figures_are_the_ones_recomputed_from_the_records(camera_run):
     rep, out = camera_run
     a, b = rep["hover_phase_s"]
