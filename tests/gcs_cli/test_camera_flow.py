@@ -379,8 +379,14 @@ def rtl_over_the_take_off_point(fl: Flight) -> None:
             break
         assert time.monotonic() < deadline, f"not back over home: {home_err:.2f} m off"
     tr = tail.truth_between(t0, t)
-    # no higher than RTL_RETURN_ALT as set by gcs (the default would climb to 3 m)
-    assert tr[:, 3].max() < RTL_ALT_M + 0.2 and tr[:, 3].min() > 0.8
+    # up to the first truth sample back over home (the tail is read behind the sim: by the
+    # time it shows home, a vehicle that was already there, whose RTL went straight to its
+    # landing, has descended for a while), no higher than RTL_RETURN_ALT as set by gcs (the
+    # default would climb to 3 m) and no lower than 0.8 m
+    home = ((np.hypot(tr[:, 1] - fl.notes["offset"][0], tr[:, 2] - fl.notes["offset"][1])
+             < 0.15) & (np.hypot(tr[:, 4], tr[:, 5]) < 0.1))
+    back = tr[: int(np.argmax(home)) + 1]
+    assert back[:, 3].max() < RTL_ALT_M + 0.2 and back[:, 3].min() > 0.8, back[:, 3]
     assert [m for m in tail.modes if m[0] >= t0 - 1][-1][1] in ("AUTO.RTL", "AUTO.LAND")
 
 
