@@ -74,8 +74,9 @@ SCALE_BAND = 0.02  # the scale has converged once its relative error stays below
 #: every height pair the EKF has averaged must beat
 BIAS_BAND_M = 0.10
 #: half the window [s] over which the pressure bias's truth at a time is averaged
-#: (:func:`pressure_bias_track_m`): 2 s hold about 100 readings at 50 Hz (their mean 1 cm
-#: from the truth) while the sensor drifts about 2 cm (the MS5611 figure's 0.15 Pa/sqrt(s))
+#: (:func:`pressure_bias_track_m`): +-2 s of the companion's record hold about 40 frames'
+#: pressure readings at 10 Hz (their mean 1.6 cm from the truth) while the sensor drifts
+#: about 2 cm (the MS5611 figure's 0.15 Pa/sqrt(s))
 BIAS_TRUTH_HALF_WINDOW_S = 2.0
 
 
