@@ -26,7 +26,6 @@ from autopilot_shim.attitude_estimator import (
 )
 from autopilot_shim.commander import Commander, CommanderParams, EstimateStatus
 from autopilot_shim.control_mode import ResetPolicy, control_mode
-from autopilot_shim.ev_delay import OnlineDelayEstimator, OnlineDelayParams
 from autopilot_shim.imu_filter import GyroFilter, GyroFilterParams
 from autopilot_shim.imu_integrator import ImuIntegrator
 from autopilot_shim.mixer import Mixer, Rotor
@@ -40,6 +39,7 @@ from autopilot_shim.observer import (
 from autopilot_shim.params import ParamStore
 from autopilot_shim.quat import quat_yaw, rotate_body_to_world
 from autopilot_shim.reference_model import ReferenceModel, ReferenceModelParams, RefState
+from vision.time_offset import OnlineDelayEstimator, OnlineDelayParams
 
 G_MPS2 = 9.80665
 Vec3 = tuple[float, float, float]

@@ -47,6 +47,7 @@ from companion.scale_ekf import (
     vertical_accel_up_mps2,
 )
 from vision.camera import R_BODY_CAM, CameraModel
+from vision.time_offset import OnlineDelayEstimator, OnlineDelayParams
 from vision.tracker import Tracker, TrackerConfig, TrackerState, TrackingQuality, TrackResult
 from wire.mav import MavResult
 from wire.px4_modes import MainMode, split_custom_mode
@@ -84,6 +85,14 @@ class CompanionParams:
     accel_bias_prior_since_rest: the accelerometer bias's prior at the first map grows with
         the time since the rest mean was read (:meth:`CompanionCore._accel_bias_prior_std`);
         False (default): the EKF's fixed ``accel_bias_std_mps2``.
+    time_offset_est: find the camera's time offset in flight (the tracker's attitude against
+        HIGHRES_IMU's gyro, :class:`vision.time_offset.OnlineDelayEstimator` with
+        ``time_offset``'s window) and take each frame's stamp back by it for everything the
+        core looks up on the autopilot's clock (the EKF's inputs and its vision update, the
+        attitude and height at the frame); the VISION_POSITION_ESTIMATE keeps the stamp as
+        given, so the autopilot's own ``OBS_EV_DELAY`` / ``OBS_EV_DLY_EST`` (PX4's
+        ``EKF2_EV_DELAY``) still applies to it. False (default): the stamp is taken as the
+        exposure time.
     """
 
     init: InitParams = field(default_factory=InitParams)
@@ -103,6 +112,8 @@ class CompanionParams:
     history_s: float = 10.0  # the init's first-view pressure is looked up at its end
     scale_mode: str = "ekf"
     accel_bias_prior_since_rest: bool = False
+    time_offset_est: bool = False
+    time_offset: OnlineDelayParams = field(default_factory=OnlineDelayParams)
 
     def __post_init__(self) -> None:
         if self.scale_mode not in ("ekf", "ratio"):
@@ -262,6 +273,11 @@ class CompanionCore:
         self._ground_plane_alt_m = NAN  # pressure altitude of the ground plane at the init [m]
         # scale_mode "ratio": (lambda [map units / m], its variance) of the last frame
         self.ratio_scale: tuple[float, float] = (NAN, NAN)
+        # the camera's time offset found in flight (time_offset_est), fed the gyro and the
+        # tracker's attitude; None: the frames' stamps are their exposure times
+        self.time_offset: OnlineDelayEstimator | None = (
+            OnlineDelayEstimator(self.p.time_offset) if self.p.time_offset_est else None)
+        self._gyro_last_usec = -1
 
     def close(self) -> None:
         """Stop the mapper thread(s)."""
@@ -271,8 +287,17 @@ class CompanionCore:
             self._bridge = None
 
     # ------------------------------------------------------------------ autopilot inputs
-    def on_imu(self, time_usec: int, accel_frd_mps2: Vec3) -> None:
-        """HIGHRES_IMU specific force [m/s^2, body FRD]; queued for the EKF (eq. 1)."""
+    def on_imu(self, time_usec: int, accel_frd_mps2: Vec3,
+               gyro_frd_rad_s: Vec3 | None = None) -> None:
+        """HIGHRES_IMU specific force [m/s^2, body FRD]; queued for the EKF (eq. 1). Its body
+        rates [rad/s, FRD] (the mean over the interval since the last sample) feed the
+        camera time-offset estimate when it runs."""
+        if self.time_offset is not None and gyro_frd_rad_s is not None:
+            if (time_usec > self._gyro_last_usec >= 0
+                    and all(math.isfinite(c) and abs(c) < 1e3 for c in gyro_frd_rad_s)):
+                self.time_offset.add_gyro(time_usec, (time_usec - self._gyro_last_usec) * 1e-6,
+                                          gyro_frd_rad_s)
+            self._gyro_last_usec = max(self._gyro_last_usec, time_usec)
         q = self._att.at(time_usec)
         if q is None:
             return
@@ -513,14 +538,28 @@ class CompanionCore:
             texts.append(f"VSLAM init failed: {self.init.message}")
 
     # ------------------------------------------------------------------ frames
+    @property
+    def time_offset_usec(self) -> int:
+        """What each frame's stamp is taken back by [us]: the camera time offset found in
+        flight (``time_offset_est``; > 0: the stamps are late), 0 until one is found."""
+        est = self.time_offset
+        if est is None or not math.isfinite(est.delay_s):
+            return 0
+        return int(round(est.delay_s * 1e6))
+
     def process_frame(self, time_usec: int, image: np.ndarray) -> FrameOutput:
-        """Track one frame exposed at ``time_usec`` [us, autopilot clock] (see module doc)."""
+        """Track one frame stamped ``time_usec`` [us, autopilot clock] (see module doc); it
+        was exposed at the stamp minus :attr:`time_offset_usec`, which is what the
+        autopilot's telemetry is looked up at."""
         texts: list[str] = []
-        self._feed_ekf(time_usec)
+        if self.time_offset is not None:
+            self.time_offset.update(time_usec)
+        t_exp = time_usec - self.time_offset_usec
+        self._feed_ekf(t_exp)
         dt_s = 0.05 if self._last_frame_usec is None else (time_usec - self._last_frame_usec) * 1e-6
         self._last_frame_usec = time_usec
         self._frame_times.append(time_usec)
-        h_up = self._height_up_at(time_usec)
+        h_up = self._height_up_at(t_exp)
         request_offboard = False
         height_sp = NAN
         finish = False
@@ -529,9 +568,9 @@ class CompanionCore:
             height_sp = step.height_sp_up_m
             if step.action is InitAction.START:
                 self.tracker.start_initialisation()
-                self._first = (time_usec, h_up)
-                q = self._att.at(time_usec)
-                pos = self._pos_at(time_usec)
+                self._first = (t_exp, h_up)
+                q = self._att.at(t_exp)
+                pos = self._pos_at(t_exp)
                 if q is not None and pos is not None:
                     self.align = MapAlignment.at_first_keyframe(q, pos)  # type: ignore[arg-type]
             elif step.action is InitAction.REQUEST_OFFBOARD:
@@ -542,12 +581,16 @@ class CompanionCore:
             finish = step.action is InitAction.FINISH
             if self.init.phase is InitPhase.FAILED:
                 texts.append(f"VSLAM init failed: {self.init.message}")
-        track = self.tracker.process(image, time_usec, self._rotation_prior(time_usec))
+        track = self.tracker.process(image, time_usec, self._rotation_prior(t_exp))
+        if (self.time_offset is not None and track.state is TrackerState.TRACKING
+                and track.quality is TrackingQuality.GOOD):
+            # a new map is a new frame for the attitude: no interval across it
+            self.time_offset.add_vision(time_usec, tuple(track.q_map_cam_wxyz), self._maps)
         self.last_h_v = NAN
         if finish:
-            self._finish_init(time_usec, h_up, texts)
+            self._finish_init(t_exp, h_up, texts)
             height_sp = self.init.hover_height_up_m
-        vision = self._vision(time_usec, track, texts)
+        vision = self._vision(time_usec, track, texts, t_exp)
         if self._bridge is not None:
             if self.init.active:
                 vision = self._bridge_vision(time_usec, image, texts)
@@ -653,7 +696,11 @@ class CompanionCore:
         return math.sqrt(e.accel_bias_std_mps2 ** 2
                          + e.accel_bias_random_walk_mps2_per_sqrts ** 2 * since_s)
 
-    def _vision(self, t_usec: int, track: TrackResult, texts: list[str]) -> VisionEstimate | None:
+    def _vision(self, t_usec: int, track: TrackResult, texts: list[str],
+                t_exp: int | None = None) -> VisionEstimate | None:
+        """The frame's estimate, stamped ``t_usec`` (as given); the EKF takes its height at
+        ``t_exp`` (the exposure time on the autopilot's clock; None: ``t_usec``)."""
+        t_exp = t_usec if t_exp is None else t_exp
         q = track.quality
         if track.state in (TrackerState.TRACKING, TrackerState.LOST) and q != self._last_quality:
             if q is TrackingQuality.GOOD:
@@ -682,7 +729,7 @@ class CompanionCore:
             if math.isfinite(map_std):
                 var_v += map_std * map_std
             self._note_update("vision", self.ekf.update_vision(
-                min(t_usec, max(self._ekf_t, 0)), h_v,
+                min(t_exp, max(self._ekf_t, 0)), h_v,
                 std_map=math.sqrt(var_v) if var_v > 0.0 else NAN))
         self.last_h_v = h_v
         st = self.ekf.state()
@@ -690,7 +737,7 @@ class CompanionCore:
             return None
         scale, scale_var = st.scale, st.scale_var
         if self.p.scale_mode == "ratio":
-            scale, scale_var = self.ratio_scale = self._height_ratio(t_usec, h_v)
+            scale, scale_var = self.ratio_scale = self._height_ratio(t_exp, h_v)
             if not scale > 0:
                 return None
         return self._estimate(t_usec, track, al, scale, scale_var)
@@ -827,5 +874,5 @@ class CompanionCore:
             "EKF_HGT": st.height_m,
             "EKF_ABIAS": st.accel_bias_mps2,
             "EKF_CONV": 1.0 if st.converged else 0.0,
-        }
+        } | ({"VS_DT_MS": self.time_offset_usec * 1e-3} if self.time_offset is not None else {})
 

@@ -137,6 +137,7 @@ def companion_params(args: argparse.Namespace) -> CompanionParams:
     ``--scale-states``: 4 is the paper's filter, without the accelerometer-bias state)."""
     params = CompanionParams(init=InitParams(climb_m=args.climb), scale_mode=args.scale_mode,
                              accel_bias_prior_since_rest=args.accel_bias_prior == "since-rest",
+                             time_offset_est=args.time_offset_est == "on",
                              ground_clearance_m=args.ground_clearance_m,
                              ground_clearance_std_m=args.ground_clearance_std_m)
     if args.scale_states == 4:
@@ -302,7 +303,7 @@ class CompanionDaemon:
             self._last_ap_usec = max(self._last_ap_usec, t)
             if t > self._imu_usec:
                 self._imu_usec = t
-                core.on_imu(t, (m.xacc, m.yacc, m.zacc))
+                core.on_imu(t, (m.xacc, m.yacc, m.zacc), (m.xgyro, m.ygyro, m.zgyro))
         elif mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             core.on_attitude(int(m.time_boot_ms) * 1000, (m.q1, m.q2, m.q3, m.q4))
         elif mid == mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE:
@@ -788,6 +789,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accel-bias-prior", default="fixed", choices=["since-rest", "fixed"],
                    help="the accelerometer bias's prior at the map: the EKF's fixed prior "
                         "(default) or grown by its random walk since the rest mean was read")
+    p.add_argument("--time-offset-est", default="off", choices=["on", "off"],
+                   help="find the camera's time offset in flight (the tracker's attitude "
+                        "against HIGHRES_IMU's gyro) and fuse each frame into the scale EKF at "
+                        "its stamp minus it (on), or take the stamps as exposure times (off, "
+                        "default); the VISION_POSITION_ESTIMATE stamps are sent as given "
+                        "either way (the autopilot's OBS_EV_DELAY / OBS_EV_DLY_EST apply)")
     p.add_argument("--accel-bias-walk", type=float, default=None, metavar="MPS2_PER_SQRTS",
                    help="random walk of the accelerometer-bias state [m/s^2/sqrt(s)] "
                         "(default: the EKF's; the IMU's published bias figure for another "

@@ -1,9 +1,10 @@
 """The vision's time-stamp offset from a flight log: the inputs for the estimator.
 
-The estimator is the autopilot's (:mod:`autopilot_shim.ev_delay`: vision rotation rate
-against the gyro, cross-correlated, with a bootstrap interval and the observability rules);
-the log analysis and the autopilot's online estimation (``OBS_EV_DLY_EST``) run the same
-code. :func:`from_ulog` and :func:`from_tlog` pick its inputs from a PX4 ULog or a tlog.
+The estimator is :mod:`vision.time_offset` (vision rotation rate against the gyro,
+cross-correlated, with a bootstrap interval and the observability rules); the log analysis,
+the autopilot's online estimation (``OBS_EV_DLY_EST``) and the companion's
+(``--time-offset-est``) run the same code. :func:`from_ulog` and :func:`from_tlog` pick
+its inputs from a PX4 ULog or a tlog.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from autopilot_shim.ev_delay import (
+from vision.time_offset import (
     LAG_STEP_S,
     MAX_CI_WIDTH_S,
     MAX_LAG_S,

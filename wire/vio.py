@@ -58,10 +58,17 @@ NAMED_VALUES: dict[str, str] = {
     "EKF_CONV": "scale converged: 1 yes, 0 no",
 }
 
+#: NAMED_VALUE_FLOAT names sent only when the companion runs what they report.
+OPTIONAL_NAMED_VALUES: dict[str, str] = {
+    "VS_DT_MS": "camera time offset found in flight (--time-offset-est) [ms, > 0: stamps "
+                "late], 0 until found",
+}
+
 #: VS_STATE values by tracker state name.
 VS_STATE_CODES: dict[str, int] = {
     "not_initialised": 0, "initialising": 1, "tracking": 2, "lost": 3}
 #: VS_QUAL values by tracking quality name.
 VS_QUAL_CODES: dict[str, int] = {"good": 0, "poor": 1, "lost": 2}
 
-__doc__ += "\n".join(f"- ``{k}``: {v}" for k, v in NAMED_VALUES.items()) + "\n"
+__doc__ += "\n".join(f"- ``{k}``: {v}"
+                     for k, v in (NAMED_VALUES | OPTIONAL_NAMED_VALUES).items()) + "\n"

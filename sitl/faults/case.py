@@ -107,6 +107,7 @@ class FaultCase:
     proxy: tuple[float, float] | None = None
     failsafe_landing: bool = False  # a landing before the ground's land command is expected
     sim_extra: tuple[str, ...] = ()  # more arguments for the sim
+    companion_extra: tuple[str, ...] = ()  # more arguments for the companion
     killed: tuple[str, ...] = ()  # processes the fault kills (their exit is expected)
     check: Callable[[Flight], list[Check]] | None = None
 

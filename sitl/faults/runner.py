@@ -69,7 +69,8 @@ def fly_case(case: FaultCase, out: Path, sampler_period_s: float = 0.0,
         autopilot_extra=("--tlog-base-usec", str(TLOG_BASE_USEC)),
         mocap_extra=("--rate-hz", "10", "--noise-m", "0.01", "--latency", "0.05")
         + (("--autopilot", f"127.0.0.1:{proxy_port}") if case.proxy else ()),
-        vision=case.vision, companion_extra=("--latency", "0.05", "--rate-hz", "10"))
+        vision=case.vision,
+        companion_extra=("--latency", "0.05", "--rate-hz", "10") + case.companion_extra)
     children: list[Child] = []
     procs = ProcessControl(children, out)
     error = ""

@@ -16,10 +16,10 @@ import math
 import numpy as np
 import pytest
 
-from autopilot_shim.ev_delay import OnlineDelayEstimator, OnlineDelayParams
 from autopilot_shim.flight import G_MPS2, FlightCore, SensorInput
 from autopilot_shim.params import PARAMS, ParamError, ParamStore
 from autopilot_shim.quat import quat_integrate_body_rate
+from vision.time_offset import OnlineDelayEstimator, OnlineDelayParams
 
 
 def body_rates(t_s: float, amp_rad_s: float) -> tuple[float, float, float]:

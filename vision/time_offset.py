@@ -1,9 +1,11 @@
 """The vision's time-stamp offset against the IMU: vision rotation rate against the gyro.
 
-Pure (numpy). One estimator for two users: the log analysis (:mod:`gcs_cli.vision_delay`
-picks its inputs from a tlog or a ULog) and the autopilot, which runs it online over a
-sliding window (:class:`OnlineDelayEstimator`, ``OBS_EV_DLY_EST``) and takes the vision
-stamps back by what it finds, as it takes them back by the fixed ``OBS_EV_DELAY``.
+Pure (numpy). One estimator for three users: the log analysis (:mod:`gcs_cli.vision_delay`
+picks its inputs from a tlog or a ULog); the autopilot, which runs it online over a sliding
+window (:class:`OnlineDelayEstimator`, ``OBS_EV_DLY_EST``) and takes the vision stamps back
+by what it finds, as it takes them back by the fixed ``OBS_EV_DELAY``; and the companion
+(``--time-offset-est``), which runs it on its own tracker's attitude against HIGHRES_IMU's
+gyro and fuses each frame into its scale EKF at the frame's stamp minus what it finds.
 
 Method (rotation rate, cross-correlation). Between two vision samples stamped ``t_k`` and
 ``t_k+1`` [s] the vision's orientation turned by the angle ``|log(q_k^-1 q_k+1)|`` [rad];
@@ -271,10 +273,11 @@ def estimate_delay(t_gyro_s: np.ndarray, gyro_rad_s: np.ndarray, t_vision_s: np.
         lags_s=lags, correlation=corr)
 
 
-# -- online, in the autopilot ---------------------------------------------------------------
+# -- online, in the autopilot and the companion -------------------------------------------
 @dataclass(frozen=True)
 class OnlineDelayParams:
-    """The autopilot's online vision-delay estimation (``OBS_EV_DLY_*``).
+    """Online vision-delay estimation (the autopilot's ``OBS_EV_DLY_*``, the companion's
+    ``--time-offset-est``).
 
     window_s: the sliding window the estimate is computed over [s];
     every_s: how often it is computed [s of the autopilot's clock];
@@ -303,7 +306,8 @@ class OnlineDelayEstimator:
     estimate that passed the observability rules as :attr:`delay_s` (NaN until one has; an
     unobservable window, a still hover, keeps the one before). The magnitudes of the
     rotation rates are compared, so the camera's mounting and the vision's world frame do
-    not matter. Pure: no I/O, time from the arguments (us on the autopilot's clock).
+    not matter. Pure: no I/O, time from the arguments (us on the autopilot's clock, which the
+    companion's inputs are stamped on too).
     """
 
     def __init__(self, params: OnlineDelayParams | None = None) -> None:
