@@ -83,16 +83,16 @@ class CompanionParams:
         lambda = h_v / h_p per frame, the map height over the latest pressure height above the
         ground, no filter (the EKF still runs, for its pressure bias and its state).
     accel_bias_prior_since_rest: the accelerometer bias's prior at the first map grows with
-        the time since the rest mean was read (:meth:`CompanionCore._accel_bias_prior_std`);
-        False (default): the EKF's fixed ``accel_bias_std_mps2``.
+        the time since the rest mean was read (:meth:`CompanionCore._accel_bias_prior_std`;
+        default); False: the EKF's fixed ``accel_bias_std_mps2``.
     time_offset_est: find the camera's time offset in flight (the tracker's attitude against
         HIGHRES_IMU's gyro, :class:`vision.time_offset.OnlineDelayEstimator` with
         ``time_offset``'s window) and take each frame's stamp back by it for everything the
         core looks up on the autopilot's clock (the EKF's inputs and its vision update, the
         attitude and height at the frame); the VISION_POSITION_ESTIMATE keeps the stamp as
         given, so the autopilot's own ``OBS_EV_DELAY`` / ``OBS_EV_DLY_EST`` (PX4's
-        ``EKF2_EV_DELAY``) still applies to it. False (default): the stamp is taken as the
-        exposure time.
+        ``EKF2_EV_DELAY``) still applies to it (default); False: the stamp is taken as the
+        exposure time (the paper preset).
     """
 
     init: InitParams = field(default_factory=InitParams)
@@ -100,9 +100,19 @@ class CompanionParams:
     # an attempt may take its whole timeout (InitParams.timeout_s) and settle time
     # init_scale_rel_std_min: the first pair's variance is worked out from its readings
     # (below), so the floor only guards against a degenerate pair
+    # accel_bias_random_walk: the random walk of the bias of the IMU as flown, the RotorS
+    # figure the realistic world's IMU drifts by (worlds/pelican_real.json
+    # imu.gauss_markov_bias.accel_random_walk: RotorS gazebo_imu_plugin.h
+    # kDefaultAdisAccelerometerRandomWalk 0.006 m/s^3/sqrt(Hz)), not the EKF's own 1e-3: in
+    # the ~10 s from the rest mean to the map the bias wanders by 0.006 sqrt(10) = 0.019
+    # m/s^2 at 1 sigma, and the outdoor seeds' in-flight bias was 0.02-0.07 m/s^2 off the
+    # rest mean (hover_outdoor at 447655e); held to 1e-3 the filter took that for scale
+    # while the vehicle came back down from the init climb (seeds 10 and 16 then 2.0 and
+    # 2.3 % off 2 s after the map, with this figure 1.3 and 1.4 %)
     ekf: ScaleEkfParams = field(default_factory=lambda: ScaleEkfParams(
         history_s=10.0, accel_noise_mps2_per_sqrthz=0.01, vision_noise_map=0.003,
-        converge_rel_std=0.05, init_scale_rel_std_min=0.01))
+        converge_rel_std=0.05, init_scale_rel_std_min=0.01,
+        accel_bias_random_walk_mps2_per_sqrts=0.006))
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     lost_stop_s: float = 2.0
     ground_clearance_m: float = 0.10  # camera height above the ground at the arming point
@@ -111,8 +121,8 @@ class CompanionParams:
     acceptance_m: float = 0.15
     history_s: float = 10.0  # the init's first-view pressure is looked up at its end
     scale_mode: str = "ekf"
-    accel_bias_prior_since_rest: bool = False
-    time_offset_est: bool = False
+    accel_bias_prior_since_rest: bool = True
+    time_offset_est: bool = True
     time_offset: OnlineDelayParams = field(default_factory=OnlineDelayParams)
 
     def __post_init__(self) -> None:

@@ -786,14 +786,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scale EKF states: 5 (p_z, v_z, lambda, b and the residual vertical "
                         "accelerometer bias, default), 6 (and the accelerometer's scale error, "
                         "with the MPU-6000's figures) or 4 (the paper's, Sec. IV-C)")
-    p.add_argument("--accel-bias-prior", default="fixed", choices=["since-rest", "fixed"],
-                   help="the accelerometer bias's prior at the map: the EKF's fixed prior "
-                        "(default) or grown by its random walk since the rest mean was read")
-    p.add_argument("--time-offset-est", default="off", choices=["on", "off"],
+    p.add_argument("--accel-bias-prior", default="since-rest", choices=["since-rest", "fixed"],
+                   help="the accelerometer bias's prior at the map: grown by its random walk "
+                        "since the rest mean was read (default) or the EKF's fixed prior")
+    p.add_argument("--time-offset-est", default="on", choices=["on", "off"],
                    help="find the camera's time offset in flight (the tracker's attitude "
                         "against HIGHRES_IMU's gyro) and fuse each frame into the scale EKF at "
-                        "its stamp minus it (on), or take the stamps as exposure times (off, "
-                        "default); the VISION_POSITION_ESTIMATE stamps are sent as given "
+                        "its stamp minus it (on, default), or take the stamps as exposure times "
+                        "(off, the paper's); the VISION_POSITION_ESTIMATE stamps are sent as given "
                         "either way (the autopilot's OBS_EV_DELAY / OBS_EV_DLY_EST apply)")
     p.add_argument("--accel-bias-walk", type=float, default=None, metavar="MPS2_PER_SQRTS",
                    help="random walk of the accelerometer-bias state [m/s^2/sqrt(s)] "

@@ -13,21 +13,34 @@ DEFAULT_EKF = CompanionParams().ekf
 
 
 @pytest.mark.parametrize(("argv", "bias_std", "scale_std", "since_rest"), [
-    ([], DEFAULT_EKF.accel_bias_std_mps2, 0.0, False),
-    (["--scale-states", "5"], DEFAULT_EKF.accel_bias_std_mps2, 0.0, False),
-    (["--scale-states", "4"], 0.0, 0.0, False),
+    ([], DEFAULT_EKF.accel_bias_std_mps2, 0.0, True),
+    (["--scale-states", "5"], DEFAULT_EKF.accel_bias_std_mps2, 0.0, True),
+    (["--scale-states", "4"], 0.0, 0.0, True),
     (["--scale-states", "6"], SIX_STATE_IMU_FIGURES["accel_bias_std_mps2"],
-     SIX_STATE_IMU_FIGURES["accel_scale_std"], False),
-    (["--scale-states", "6", "--accel-bias-prior", "since-rest"],
+     SIX_STATE_IMU_FIGURES["accel_scale_std"], True),
+    (["--scale-states", "6", "--accel-bias-prior", "fixed"],
      SIX_STATE_IMU_FIGURES["accel_bias_std_mps2"], SIX_STATE_IMU_FIGURES["accel_scale_std"],
-     True),
-    (["--accel-bias-prior", "since-rest"], DEFAULT_EKF.accel_bias_std_mps2, 0.0, True),
+     False),
+    (["--accel-bias-prior", "fixed"], DEFAULT_EKF.accel_bias_std_mps2, 0.0, False),
 ])
 def test_the_option_picks_the_filter(argv, bias_std, scale_std, since_rest):
     p = companion_params(build_parser().parse_args(argv))
     assert p.ekf.accel_bias_std_mps2 == bias_std
     assert p.ekf.accel_scale_std == scale_std
     assert p.accel_bias_prior_since_rest is since_rest
+
+
+def test_the_default_bias_walk_is_the_flown_imus():
+    # the realistic world's IMU bias drifts by RotorS's ADIS16448 random walk; the companion's
+    # EKF is given the same figure, not the pure filter's 1e-3
+    from companion.scale_ekf import ScaleEkfParams
+    from sim.realism import load_realism
+
+    world = load_realism("pelican_real").imu
+    assert DEFAULT_EKF.accel_bias_random_walk_mps2_per_sqrts == pytest.approx(
+        world.gauss_markov.accel_random_walk_mps3_per_sqrthz)
+    assert DEFAULT_EKF.accel_bias_random_walk_mps2_per_sqrts > (
+        ScaleEkfParams().accel_bias_random_walk_mps2_per_sqrts)
 
 
 def test_the_six_state_figures_are_the_parts():

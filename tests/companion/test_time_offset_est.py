@@ -40,8 +40,8 @@ def _feed(core: CompanionCore, t0_usec: int, t1_usec: int,
         core.on_pressure(t, isa_pressure_pa(488.0) / 100.0)
 
 
-def test_off_by_default_and_no_offset_is_applied():
-    assert CompanionParams().time_offset_est is False
+def test_on_by_default_and_off_applies_no_offset():
+    assert CompanionParams().time_offset_est is True
     core = _core(False)
     try:
         assert core.time_offset is None and core.time_offset_usec == 0
@@ -112,7 +112,7 @@ def test_the_params_carry_the_estimators_window():
         core.close()
 
 
-@pytest.mark.parametrize(("argv", "on"), [([], False), (["--time-offset-est", "on"], True),
+@pytest.mark.parametrize(("argv", "on"), [([], True), (["--time-offset-est", "on"], True),
                                           (["--time-offset-est", "off"], False)])
 def test_the_command_line_switch(argv, on):
     from companion.daemon import build_parser, companion_params
