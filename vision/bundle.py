@@ -175,3 +175,29 @@ def bundle_adjust(
     e, _, _, front = _evaluate(prob, poses, points, False)
     err = np.where(front, np.linalg.norm(e, axis=1), np.inf)
     return BundleResult(poses, points, err, initial, cost, it)
+
+
+def hold_scale_gauge(before: tuple[Pose, ...], after: tuple[Pose, ...], points: np.ndarray,
+                     fixed: int) -> tuple[tuple[Pose, ...], np.ndarray]:
+    """Take an adjustment held by one fixed keyframe back to the scale it started from.
+
+    With one keyframe fixed (slot ``fixed``) a monocular problem's gauge still has the
+    scale free: every similarity about that keyframe's centre ``c0`` fits the bearings
+    equally, and the adjustment can drift along it (a map rescaled by a few per cent between
+    two keyframes, which the scale filter would have to learn again). This scales the
+    adjusted ``after`` poses (``T_cam_map``) and ``points`` (M, 3) about ``c0`` by
+    ``s = sum |c_k - c0| before / sum |c_k - c0| after`` (the keyframe centres ``c_k``), so
+    that the keyframes stand as far from the fixed one as before; the bearings, and so every
+    residual, are unchanged. ``before`` and ``after`` unchanged if there is no spread.
+    """
+    c0 = after[fixed].centre
+    cb = np.array([p.centre for p in before])
+    ca = np.array([p.centre for p in after])
+    spread_before = float(np.linalg.norm(cb - before[fixed].centre, axis=1).sum())
+    spread_after = float(np.linalg.norm(ca - c0, axis=1).sum())
+    if not (spread_before > 0.0 and spread_after > 0.0):
+        return after, points
+    s = spread_before / spread_after
+    poses = tuple(Pose(p.rotation, -p.rotation @ (c0 + s * (c - c0)))
+                  for p, c in zip(after, ca, strict=True))
+    return poses, c0 + s * (np.asarray(points, dtype=np.float64) - c0)

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vision.bundle import BundleProblem, bundle_adjust
+from vision.bundle import BundleProblem, bundle_adjust, hold_scale_gauge
 from vision.camera import CameraModel
 from vision.features import (
     ambiguity_radius_px,
@@ -513,14 +513,19 @@ class Mapper:
                              tangent_bases(bear), bear, self.focal_px)
         res = bundle_adjust(prob, max_iterations=self.config.ba_iterations,
                             should_yield=lambda: self._checkpoint(epoch))
+        new_poses, new_points = res.poses, res.points
+        if int((~free).sum()) == 1:
+            # one keyframe holds the gauge: the scale is still free, keep it where it was
+            new_poses, new_points = hold_scale_gauge(poses, res.poses, res.points,
+                                                     int(np.flatnonzero(~free)[0]))
         with self._lock:
             m = self._map
             if m.epoch != epoch:
                 raise _Abort
-            for k, pose in zip(kf_list, res.poses, strict=True):
+            for k, pose in zip(kf_list, new_poses, strict=True):
                 if k in m.keyframes:
                     m.keyframes[k].pose = pose
-            for p, pos in zip(pids, res.points, strict=True):
+            for p, pos in zip(pids, new_points, strict=True):
                 if p in m.points:
                     m.points[p].position = pos
             bad = res.errors_px > self.config.max_error_px * 1.5

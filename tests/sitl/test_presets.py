@@ -36,12 +36,15 @@ def test_the_observer_poles_are_the_roots_of_the_firmwares_gains():
 
 def test_the_companion_takes_the_papers_four_state_filter():
     p = load_preset("paper")
-    assert p.companion_args == ("--scale-states", "4")
+    assert p.companion_args == ("--scale-states", "4", "--time-offset-est", "off")
     four = companion_params(build_parser().parse_args(list(p.companion_args)))
     assert four.ekf.accel_bias_std_mps2 == 0.0
     assert four.ekf.accel_bias_random_walk_mps2_per_sqrts == 0.0
+    # the paper fuses each pose at its frame's stamp
+    assert four.time_offset_est is False
     five = companion_params(build_parser().parse_args([]))
     assert five.ekf.accel_bias_std_mps2 > 0.0
+    assert five.time_offset_est is True
 
 
 @pytest.mark.parametrize(("doc", "names"), [

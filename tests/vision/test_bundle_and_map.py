@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vision.bundle import BundleProblem, bundle_adjust
+from vision.bundle import BundleProblem, bundle_adjust, hold_scale_gauge
 from vision.geometry import Pose
 from vision.map import Keyframe, Map, keyframe_to_drop
 from vision.pose import tangent_bases
@@ -49,6 +49,64 @@ def test_bundle_adjustment_recovers_poses_and_points():
         np.linalg.norm(x0 - x, axis=1))
     assert np.median(res.errors_px) < 1.0
     assert len(calls) >= res.iterations  # yields at least once per iteration
+
+
+def _scaled_about(poses, points, c0, s):
+    """The scene scaled by ``s`` about ``c0`` (a similarity: the same bearings)."""
+    out = tuple(Pose(p.rotation, -p.rotation @ (c0 + s * (p.centre - c0))) for p in poses)
+    return out, c0 + s * (points - c0)
+
+
+def _bearings(poses, points, kf, pt):
+    pc = np.array([poses[k].apply(points[j][None])[0] for k, j in zip(kf, pt, strict=True)])
+    return pc / np.linalg.norm(pc, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("s", [0.5, 0.97, 1.0, 1.03, 2.0])
+@pytest.mark.parametrize("fixed", [0, 3])
+def test_the_scale_gauge_is_taken_back_to_where_it_started(s, fixed):
+    # GIVEN a scene and the same scene drifted along the gauge (scaled by s about the fixed
+    # keyframe's centre): WHEN the gauge is held, THEN the scene is the one it started from,
+    # and every bearing (so every residual) is unchanged
+    rng = np.random.default_rng(2)
+    x, poses, kf, pt, _ = _ba_scene(rng, m=80)
+    poses = tuple(poses)
+    c0 = poses[fixed].centre
+    drifted, xd = _scaled_about(poses, x, c0, s)
+    held, xh = hold_scale_gauge(poses, drifted, xd, fixed)
+    for a, b in zip(held, poses, strict=True):
+        np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-12)
+        np.testing.assert_allclose(a.centre, b.centre, atol=1e-9)
+    np.testing.assert_allclose(xh, x, atol=1e-9)
+    np.testing.assert_allclose(_bearings(held, xh, kf, pt), _bearings(drifted, xd, kf, pt),
+                               atol=1e-12)
+
+
+def test_an_adjustment_held_by_one_keyframe_keeps_the_keyframes_spread():
+    # the mapper's case: all keyframes but the oldest free, the scale free with them
+    rng = np.random.default_rng(3)
+    x, poses, kf, pt, bear = _ba_scene(rng)
+    free = np.array([False] + [True] * 5)
+    init = tuple(p if not f else p.retract(rng.normal(0, 0.01, 6))
+                 for p, f in zip(poses, free, strict=True))
+    res = bundle_adjust(BundleProblem(init, free, x + rng.normal(0, 0.03, x.shape), kf, pt,
+                                      tangent_bases(bear), bear, F), max_iterations=10)
+    held, xh = hold_scale_gauge(init, res.poses, res.points, 0)
+
+    def spread(ps):
+        return sum(float(np.linalg.norm(p.centre - ps[0].centre)) for p in ps)
+
+    assert spread(held) == pytest.approx(spread(init), rel=1e-12)
+    np.testing.assert_allclose(held[0].translation, init[0].translation)
+    np.testing.assert_allclose(_bearings(held, xh, kf, pt),
+                               _bearings(res.poses, res.points, kf, pt), atol=1e-12)
+
+
+def test_no_spread_leaves_the_adjustment_as_it_is():
+    p = (Pose.identity(), Pose.identity())
+    pts = np.ones((3, 3))
+    held, xh = hold_scale_gauge(p, p, pts, 0)
+    assert held is p and xh is pts
 
 
 def test_bundle_adjustment_downweights_outliers():

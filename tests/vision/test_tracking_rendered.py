@@ -395,8 +395,10 @@ def test_an_attitude_prior_keeps_tracking_through_a_hard_roll(camera, outdoor_re
         r.quality for r in with_prior]
     assert np.linalg.norm(with_prior[-1].position_map - with_prior[0].position_map) < 0.05
     # the same frames with the constant-velocity model alone: the search starts 15 degrees
-    # off at the onset and the reversal
+    # off at the onset and the reversal, and the tracker loses the map or locks onto a wrong
+    # pose (held "good" but off by more than the bound above)
     without = _roll_burst_flight(outdoor_renderer, Tracker(camera, threaded_mapper=False,
                                                            seed=1), prior=False)
-    assert any(r.quality is not TrackingQuality.GOOD or r.state is not TrackerState.TRACKING
-               for r in without)
+    assert (any(r.quality is not TrackingQuality.GOOD or r.state is not TrackerState.TRACKING
+                for r in without)
+            or np.linalg.norm(without[-1].position_map - without[0].position_map) >= 0.05)
