@@ -123,7 +123,10 @@ class CompanionParams:
     scale_mode: str = "ekf"
     accel_bias_prior_since_rest: bool = True
     time_offset_est: bool = True
-    time_offset: OnlineDelayParams = field(default_factory=OnlineDelayParams)
+    # every 5 s, not the autopilot's 1 s: a window costs about 60 ms of CPU, and the
+    # camera's offset is a constant of the pipeline, not something to follow second by second
+    time_offset: OnlineDelayParams = field(
+        default_factory=lambda: OnlineDelayParams(every_s=5.0))
 
     def __post_init__(self) -> None:
         if self.scale_mode not in ("ekf", "ratio"):

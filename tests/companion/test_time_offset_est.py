@@ -126,3 +126,15 @@ def test_a_bad_switch_value_is_refused_by_name(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--time-offset-est", "yes"])
     assert "--time-offset-est" in capsys.readouterr().err
+
+
+def test_the_companion_recomputes_every_5_s():
+    core = _core(True)
+    try:
+        est = core.time_offset
+        assert est is not None and est.params.every_s == 5.0
+        _feed(core, 0, 100_000)
+        est.update(0)
+        assert est._next_usec == 5_000_000
+    finally:
+        core.close()
