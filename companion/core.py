@@ -520,13 +520,14 @@ class CompanionCore:
             self._bridge.tracker.close()
             self._bridge = None
 
-    def _bridge_vision(self, t_usec: int, image: np.ndarray,
-                       texts: list[str]) -> VisionEstimate | None:
+    def _bridge_vision(self, t_usec: int, image: np.ndarray, texts: list[str],
+                       t_exp: int) -> VisionEstimate | None:
         """Track ``image`` on the old map; its estimate (old alignment, frozen scale, old
-        reset counter), or None when it is not tracking well (then it is dropped)."""
+        reset counter; stamped ``t_usec``, the attitude prior at the exposure ``t_exp``), or
+        None when it is not tracking well (then it is dropped)."""
         b = self._bridge
         assert b is not None
-        q = self._att.at(t_usec)
+        q = self._att.at(t_exp)
         prior = (b.align.r_ned_map.T @ quat_to_rot(q) @ R_BODY_CAM  # type: ignore[arg-type]
                  if q is not None else None)
         track = b.tracker.process(image, t_usec, prior)
@@ -606,7 +607,7 @@ class CompanionCore:
         vision = self._vision(time_usec, track, texts, t_exp)
         if self._bridge is not None:
             if self.init.active:
-                vision = self._bridge_vision(time_usec, image, texts)
+                vision = self._bridge_vision(time_usec, image, texts, t_exp)
             else:  # the new map is made (or the initialisation gave up)
                 self._drop_bridge()
         setpoint = self._setpoint(dt_s, time_usec, track, vision, height_sp, texts)
