@@ -490,6 +490,7 @@ class RealisticImu:
         self._state = np.zeros(self._ss[0].shape[0])
         self._settled = False
         self._fast = self._fast_matrix(lin, n_rotors * n_h if self._vibrate else 0)
+        self._buffers()
         # clipping bounds: the linear path is exact while no internal sample can reach full
         # scale (|lin (x + v)| <= |lin|_inf (|x|_inf + sum |v|)), else the explicit path runs
         vib_sum = np.abs(amp).sum(axis=0) * n_rotors if self._vibrate else np.zeros(6)
@@ -528,6 +529,9 @@ class RealisticImu:
     def mount_truth(self, dt_s: float, f: Vec3, w: Vec3) -> np.ndarray:
         """The truth at the IMU's mount as a 6-vector (specific force, rates): the lever
         arm's ``alpha x r + w x (w x r)`` added to the CG's specific force."""
+        return np.array(self._mount(dt_s, f, w))
+
+    def _mount(self, dt_s: float, f: Vec3, w: Vec3) -> list[float]:
         fx, fy, fz = f
         if self._lever is not None:
             p, q, r = w
@@ -545,59 +549,96 @@ class RealisticImu:
             fy += q * wr - ry * ww
             fz += r * wr - rz * ww
             self._last_rates = w
-        return np.array([fx, fy, fz, w[0], w[1], w[2]])
+        return [fx, fy, fz, w[0], w[1], w[2]]
+
+    def _buffers(self) -> None:
+        """The work arrays of :meth:`update`, made once: the linear chain's input ``z =
+        [state; x; gm; sin(k theta); cos(k theta)]`` (the sines and cosines written in
+        place, as (sub, rotor, harmonic) views), the shaft angles per internal sample and
+        their multiples. In the 1 kHz loop the numpy calls on these few dozen numbers cost
+        more than their arithmetic, so each step only writes into them."""
+        ns, n_rot, n_h = self._state.size, self.shaft_angle_rad.size, self._orders.size
+        m = self._sub * n_rot * n_h if self._vibrate else 0
+        self._z = np.zeros(ns + 12 + 2 * m)
+        rows = self._sub if m else 0
+        self._z_sin = self._z[ns + 12:ns + 12 + m].reshape(rows, n_rot, n_h)
+        self._z_cos = self._z[ns + 12 + m:].reshape(rows, n_rot, n_h)
+        self._n_rot = n_rot
+        #: the filter state as a list when the last step left it so (else None: the array)
+        self._state_list: list[float] | None = None
+        self._om_dt = np.zeros(n_rot)
+        self._gain = np.zeros(n_rot)
+        self._ang = np.zeros((self._sub, n_rot))
+        self._karg = np.zeros((self._sub, n_rot, n_h))
+        self._sub_col = self._sub_t[:, None]
+        self._ang_col = self._ang[:, :, None]
+        # the sines then the cosines, (2, sub, rotor, harmonic), and the gain per rotor
+        self._z_vib = self._z[ns + 12:].reshape(2, rows, n_rot, n_h)
+        self._gain_col = self._gain[None, None, :, None]
+        self._vib_scaled = math.isfinite(self._vib_ref_omega2)
 
     def update(self, dt_s: float, specific_force_frd_mps2: Vec3, rates_frd_rad_s: Vec3,
                rotor_omega_rad_s: list[float] | tuple[float, ...] = ()) -> tuple[Vec3, Vec3]:
         """One 1 ms output sample (accel [m/s^2], gyro [rad/s])."""
         cfg = self.cfg
-        x = self.mount_truth(dt_s, specific_force_frd_mps2, rates_frd_rad_s)
+        xl = self._mount(dt_s, specific_force_frd_mps2, rates_frd_rad_s)
         if cfg.gauss_markov.enabled:
             if self._gm_i >= len(self._gm_rows):
                 self._refill_gm(dt_s)
-            gm = np.asarray(self._gm_rows[self._gm_i])
+            gml = self._gm_rows[self._gm_i]
             self._gm_i += 1
         else:
-            gm = None
-        n = self._sub
-        xs_list = x.tolist()
-        gml = [0.0] * 6 if gm is None else gm.tolist()
+            gml = [0.0] * 6
+        z = self._z
+        ns = self._state.size
         if self._vibrate:
-            om = np.zeros(self.shaft_angle_rad.shape)
-            k = min(len(rotor_omega_rad_s), om.size)
-            om[:k] = rotor_omega_rad_s[:k]
+            # per rotor in Python floats (the same IEEE products as numpy's, and 4 numbers
+            # are cheaper there): the advance over the period and the amplitude's gain
+            oms = list(rotor_omega_rad_s[:self._n_rot])
+            oms += [0.0] * (self._n_rot - len(oms))
+            self._om_dt[:] = [w * dt_s for w in oms]
             # shaft angle of each rotor at each internal sample: (sub, rotor)
-            ang = self.shaft_angle_rad[None, :] + self._sub_t[:, None] * (om * dt_s)[None, :]
+            ang = self._ang
+            np.multiply(self._sub_col, self._om_dt, out=ang)
+            np.add(ang, self.shaft_angle_rad, out=ang)
             self.shaft_angle_rad = np.mod(ang[-1], 2.0 * math.pi)
-            karg = ang[:, :, None] * self._orders[None, None, :]  # (sub, rotor, harmonic)
-            sin_k, cos_k = np.sin(karg), np.cos(karg)
-            if math.isfinite(self._vib_ref_omega2):
-                gain = (om * om / self._vib_ref_omega2)[None, :, None]
-                sin_k, cos_k = sin_k * gain, cos_k * gain
-            sin_k, cos_k = sin_k.reshape(-1), cos_k.reshape(-1)
-        else:
-            sin_k = cos_k = np.zeros(0)
+            karg = self._karg  # (sub, rotor, harmonic)
+            np.multiply(self._ang_col, self._orders, out=karg)
+            np.sin(karg, out=self._z_sin)
+            np.cos(karg, out=self._z_cos)
+            if self._vib_scaled:  # sines and cosines (one block in z) times (omega / ref)^2
+                ref2 = self._vib_ref_omega2
+                self._gain[:] = [w * w / ref2 for w in oms]
+                np.multiply(self._z_vib, self._gain_col, out=self._z_vib)
         if not self._settled:  # start settled on the first input (no start-up transient)
-            self._state = self._ss[4] @ (x @ self._lin_t + (0.0 if gm is None else gm))
+            self._state = self._ss[4] @ (np.array(xl) @ self._lin_t + np.asarray(gml))
+            self._state_list = None
             self._settled = True
-        if not cfg.clipping_enabled or self._within_scale(xs_list, gml):
-            z = np.concatenate([self._state, x, np.asarray(gml), sin_k, cos_k])
+        if not cfg.clipping_enabled or self._within_scale(xl, gml):
+            if self._state_list is None:
+                z[:ns] = self._state
+                z[ns:ns + 12] = xl + gml
+            else:  # the state as the last product gave it, with x and gm: one write
+                z[:ns + 12] = self._state_list + xl + gml
             r = self._fast @ z
-            out = r[:6]
+            o = r.tolist()
             self._state = r[6:]
+            self._state_list = o[6:]
         else:
-            xs = np.broadcast_to(x, (n, 6))
+            self._state_list = None
+            n = self._sub
+            xs = np.broadcast_to(np.array(xl), (n, 6))
             if self._vibrate:
-                m = len(self._orders) * self.shaft_angle_rad.size
-                xs = xs + (sin_k.reshape(n, m) @ self._vib_cos
-                           + cos_k.reshape(n, m) @ self._vib_sin)
+                m = self._z_sin.size // n
+                xs = xs + (self._z_sin.reshape(n, m) @ self._vib_cos
+                           + self._z_cos.reshape(n, m) @ self._vib_sin)
             ys = xs @ self._lin_t + np.asarray(gml)
             self._clip(ys)
             _, g, h, kk, _ = self._ss
             u = ys.reshape(-1)
             out = h @ self._state + kk @ u
             self._state = self._ss[0] @ self._state + g @ u
-        o = out.tolist()
+            o = out.tolist()
         return self.base.update(dt_s, (o[0], o[1], o[2]), (o[3], o[4], o[5]))
 
     def _within_scale(self, x: list[float], gm: list[float]) -> bool:

@@ -61,6 +61,8 @@ class InflowThrust:
         #: solidity times lift-curve slope [1/rad]
         self.sigma_a = 2.0 * self.ct0 / margin
         self._lam = self.lambda_h
+        self._half_sa = 0.5 * self.sigma_a
+        self._lam_c_min = VORTEX_RING_LIMIT * self.lambda_h
 
     def ratio(self, climb_mps: float, edgewise_mps: float, omega_rad_s: float) -> float:
         """The thrust over its hover value at this rotor speed [-] for the hub's velocity
@@ -70,17 +72,23 @@ class InflowThrust:
         tip = abs(omega_rad_s) * self.radius_m
         if tip < 1.0:  # a rotor all but stopped: no thrust to scale
             return 1.0
-        lam_c = max(climb_mps / tip, VORTEX_RING_LIMIT * self.lambda_h)
+        lam_c = climb_mps / tip
+        if lam_c < self._lam_c_min:
+            lam_c = self._lam_c_min
         mu = edgewise_mps / tip
-        half_sa = 0.5 * self.sigma_a
+        half_sa = self._half_sa
+        mu2 = mu * mu
         th = self.theta_75_rad * (1.0 + 1.5 * mu * mu) / 3.0
         lam = self._lam
-        for _ in range(2):
-            s = math.sqrt(mu * mu + lam * lam)
-            ct = half_sa * (th - 0.5 * lam)
-            g = lam - lam_c - ct / (2.0 * s)
-            dg = 1.0 + half_sa / (4.0 * s) + ct * lam / (2.0 * s ** 3)
-            lam -= g / dg
+        # two Newton steps, unrolled (this runs per rotor at 1 kHz)
+        s = math.sqrt(mu2 + lam * lam)
+        ct = half_sa * (th - 0.5 * lam)
+        lam -= (lam - lam_c - ct / (2.0 * s)) / (
+            1.0 + half_sa / (4.0 * s) + ct * lam / (2.0 * s ** 3))
+        s = math.sqrt(mu2 + lam * lam)
+        ct = half_sa * (th - 0.5 * lam)
+        lam -= (lam - lam_c - ct / (2.0 * s)) / (
+            1.0 + half_sa / (4.0 * s) + ct * lam / (2.0 * s ** 3))
         self._lam = lam
         return max(0.0, half_sa * (th - 0.5 * lam)) / self.ct0
 

@@ -311,6 +311,7 @@ class RealisticRotors:
         self._axes = veh.axis_frd
         self._hubs = veh.hub_frd_m(af)
         self._tilted = any(a != NOMINAL_AXIS_FRD for a in self._axes)
+        self._hub_axes = list(zip(self._hubs, self._axes, strict=True))
         self._rng = rng
         self._alpha_dt = -1.0
         self._alpha: list[tuple[float, float]] = []
@@ -367,36 +368,40 @@ class RealisticRotors:
         hub_air = (self._hub_air(air_vel_frd_mps, rates_frd_rad_s)
                    if inflow is not None or cfg.drag_enabled else [])
         om, th = self.omega_rad_s, self.thrust_n
+        kt, kq, signs, wmin = self._kt, self._kq, self._signs, self._wmin
+        tilted = self._tilted
+        n_cmd = len(commands)
         torque = 0.0
         mx = my = 0.0
         power = 0.0
         for i in range(self._n):
-            u = commands[i] if i < len(commands) else 0.0
+            u = commands[i] if i < n_cmd else 0.0
             if not armed or u != u:  # NaN means "not set": motor off
                 target = 0.0
             else:
                 u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
                 target = u * wmax
-                if target < self._wmin:
-                    target = self._wmin
+                if target < wmin:
+                    target = wmin
             a_up, a_down = alphas[i]
-            w = om[i] + (a_up if target > om[i] else a_down) * (target - om[i])
+            w0 = om[i]
+            w = w0 + (a_up if target > w0 else a_down) * (target - w0)
             om[i] = w
-            t = self._kt[i] * w * w
+            t = kt[i] * w * w
             if inflow is not None:
                 px, py, pz, climb = hub_air[i]
                 t *= inflow[i].ratio(climb, math.sqrt(px * px + py * py + pz * pz), w)
             th[i] = t if noise is None else t * (1.0 + noise[i])
-            q = self._kq[i] * w * w
+            q = kq[i] * w * w
             power += q * w
-            if self._tilted:  # the reaction torque is about the tilted axis: -sign q n
+            if tilted:  # the reaction torque is about the tilted axis: -sign q n
                 ax, ay, az = self._axes[i]
-                s = self._signs[i]
-                mx -= s * q * ax
-                my -= s * q * ay
-                torque -= s * q * az
+                sg = signs[i]
+                mx -= sg * q * ax
+                my -= sg * q * ay
+                torque -= sg * q * az
             else:
-                torque += self._signs[i] * q
+                torque += signs[i] * q
         fx = fy = fz = 0.0
         if cfg.drag_enabled:
             fx, fy, fz, dmx, dmy, dmz = self._drag(hub_air)
@@ -414,13 +419,12 @@ class RealisticRotors:
         """Each hub's air-relative velocity ``v + w x r`` [m/s, FRD] split on its rotor's
         axis ``n`` (up): (the in-plane part x, y, z; the part along ``n``)."""
         p, q, r = w
+        v0, v1, v2 = v
         out = []
-        for i in range(self._n):
-            rx, ry, rz = self._hubs[i]
-            vx = v[0] + q * rz - r * ry
-            vy = v[1] + r * rx - p * rz
-            vz = v[2] + p * ry - q * rx
-            nx, ny, nz = self._axes[i]
+        for (rx, ry, rz), (nx, ny, nz) in self._hub_axes:
+            vx = v0 + q * rz - r * ry
+            vy = v1 + r * rx - p * rz
+            vz = v2 + p * ry - q * rx
             d = vx * nx + vy * ny + vz * nz
             out.append((vx - d * nx, vy - d * ny, vz - d * nz, d))
         return out
@@ -431,18 +435,18 @@ class RealisticRotors:
         cd = self.cfg.rotor_drag_coeff_n_per_rad_s_per_mps
         cf = self.cfg.flapping_coeff_nm_per_rad_s_per_mps
         fx = fy = fz = mx = my = mz = 0.0
-        for i in range(self._n):
-            rx, ry, rz = self._hubs[i]
-            nx, ny, nz = self._axes[i]
-            px, py, pz, _ = hub_air[i]
-            k = abs(self.omega_rad_s[i])
-            gx, gy, gz = -k * cd * px, -k * cd * py, -k * cd * pz
+        for ((rx, ry, rz), (nx, ny, nz)), (px, py, pz, _), w in zip(
+                self._hub_axes, hub_air, self.omega_rad_s, strict=True):
+            k = abs(w)
+            kd = -k * cd
+            kf = k * cf
+            gx, gy, gz = kd * px, kd * py, kd * pz
             fx += gx
             fy += gy
             fz += gz
             # the drag force's moment about the CG (r x g) and the flapping moment
             # |omega| c_f (v_perp x n)
-            mx += ry * gz - rz * gy + k * cf * (py * nz - pz * ny)
-            my += rz * gx - rx * gz + k * cf * (pz * nx - px * nz)
-            mz += rx * gy - ry * gx + k * cf * (px * ny - py * nx)
+            mx += ry * gz - rz * gy + kf * (py * nz - pz * ny)
+            my += rz * gx - rx * gz + kf * (pz * nx - px * nz)
+            mz += rx * gy - ry * gx + kf * (px * ny - py * nx)
         return fx, fy, fz, mx, my, mz

@@ -196,6 +196,38 @@ def test_after_the_parts_low_pass_and_decimation_the_lines_are_filtered_and_alia
     assert 0.2 < gain(180.0) < 0.35
 
 
+def test_the_explicit_path_near_full_scale_agrees_with_the_one_matrix_path(monkeypatch):
+    # GIVEN the vibrating, filtered part (blade-pass lines of 1.5 m/s^2 per rotor) with a
+    #       full scale of 16.3 m/s^2: the conservative bound (|f| + 4 x 1.5) reaches it
+    #       when |f| is 10.5, while the four lines' sum stays short of their 6 m/s^2 bound
+    base = only("imu.vibration", "imu.sensor_filter", "imu.clipping")
+    free = make(replace(base, clipping_enabled=False))
+    near = make(replace(base, accel_full_scale_mps2=16.3))
+    paths = []
+    within = RealisticImu._within_scale
+
+    def spy(self, x, gm):
+        ok = within(self, x, gm)
+        paths.append(ok)
+        return ok
+
+    monkeypatch.setattr(RealisticImu, "_within_scale", spy)
+    # WHEN the rotor speeds change (and one list comes short) while the specific force
+    #      swings, so that the explicit path and the one-matrix path alternate
+    rng = np.random.default_rng(4)
+    outs = []
+    for k in range(600):
+        f = (0.0, 0.0, -10.5 if (k // 37) % 2 else -9.80665)
+        omega = tuple(w * (1.0 + 0.3 * math.sin(k / 90.0)) for w in OMEGA)
+        omega = omega[:3] if k % 101 == 0 else omega
+        w = tuple(rng.normal(0.0, 0.2, 3))
+        outs.append([np.r_[imu.update(0.001, f, w, omega)].ravel() for imu in (free, near)])
+    a, b = np.array(outs).transpose(1, 0, 2)
+    # THEN both paths ran, and they give the same samples to rounding
+    assert 100 < sum(paths) < 500
+    assert b == pytest.approx(a, abs=1e-9)
+
+
 def test_the_filter_delays_a_step_as_a_second_order_low_pass_does():
     cfg = only("imu.sensor_filter")
     imu = make(cfg)
