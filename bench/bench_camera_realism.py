@@ -18,10 +18,12 @@ ratios to the ideal.
 **Flights** (:func:`run_flights`, ``--flights``): bench/short_hover.json on the camera in
 lockstep, ``--realism pelican_real`` beside ``--realism ideal`` and beside the profile
 without its camera and ground sections, each flown ``repeats`` times alternating (the best
-real-time factor of each kept: the CPU is shared). Issue 14 asks the realistic world's
-camera flight to keep at least 80 % of the ideal's real-time factor.
+real-time factor of each kept, and the median beside it: the CPU is shared). Issue 14 asks
+the realistic world's camera flight to keep at least 80 % of the ideal's real-time factor.
+The realistic IMU and rotors run compiled (:mod:`sim.realism_kernels`) for that.
 
-``python -m bench.bench_camera_realism [--seeds N] [--flights]`` prints the figures.
+``python -m bench.bench_camera_realism [--seeds N] [--flights [--repeats N]]`` prints the
+figures.
 """
 
 from __future__ import annotations
@@ -184,7 +186,7 @@ def run_ablation(duration_scale: float = 1.0, seed: int = 1) -> dict[str, float]
 
 
 def run_flights(out_dir: str | Path = ROOT / "out" / "bench" / "camera_realism",
-                repeats: int = 2) -> dict[str, float]:
+                repeats: int = 3) -> dict[str, float]:
     """The lockstep camera flight's real-time factor with each realism (module docs)."""
     out = Path(out_dir)
     doc = json.loads(profile_path("pelican_real").read_text())
@@ -202,12 +204,19 @@ def run_flights(out_dir: str | Path = ROOT / "out" / "bench" / "camera_realism",
                                extra=["--realism", ref])
                 rtf[name].append(float(rep["real_time_factor"]))
     best = {k: max(v) for k, v in rtf.items()}
+    med = {k: statistics.median(v) for k, v in rtf.items()}
     return {
         "ideal_camera_rtf": best["ideal"],
         "real_camera_rtf": best["real"],
         "real_without_camera_effects_rtf": best["real_nocam"],
         "real_over_ideal_rtf": best["real"] / best["ideal"],
         "camera_effects_rtf_share": best["real"] / best["real_nocam"],
+        # the medians: one slow flight (the CPU is shared) moves a best-of less than it
+        # moves a mean, but a lucky one moves it; the median ratio shows both are near
+        "ideal_camera_rtf_median": med["ideal"],
+        "real_camera_rtf_median": med["real"],
+        "real_over_ideal_rtf_median": med["real"] / med["ideal"],
+        "flights_per_world": float(repeats),
     }
 
 
@@ -216,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.bench_camera_realism")
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--flights", action="store_true", help="also fly the RTF comparison")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="flights per world for the RTF comparison (default 3)")
     p.add_argument("--ablation", action="store_true", help="also each effect alone (seed 1)")
     p.add_argument("--duration-scale", type=float, default=1.0,
                    help="fly this share of the scripted flight (default all)")
@@ -224,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.ablation:
         figs.update(run_ablation(a.duration_scale))
     if a.flights:
-        figs.update(run_flights())
+        figs.update(run_flights(repeats=max(1, a.repeats)))
     for k, v in figs.items():
         print(f"{k:40s} {v:12.4f}")
     return 0

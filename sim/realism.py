@@ -37,6 +37,7 @@ seed gives the same streams bit for bit.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -490,7 +491,6 @@ class RealisticImu:
         self._state = np.zeros(self._ss[0].shape[0])
         self._settled = False
         self._fast = self._fast_matrix(lin, n_rotors * n_h if self._vibrate else 0)
-        self._buffers()
         # clipping bounds: the linear path is exact while no internal sample can reach full
         # scale (|lin (x + v)| <= |lin|_inf (|x|_inf + sum |v|)), else the explicit path runs
         vib_sum = np.abs(amp).sum(axis=0) * n_rotors if self._vibrate else np.zeros(6)
@@ -502,6 +502,12 @@ class RealisticImu:
         self._gm = gm0 if cfg.gauss_markov.enabled else np.zeros(6)
         self._gm_rows: list[list[float]] = []
         self._gm_i = 0
+        self._buffers()
+        # the compiled step, imported here: numba's import costs about half a CPU-second,
+        # which only a process that flies the realistic IMU should pay
+        from sim.realism_kernels import imu_step
+
+        self._imu_step = imu_step
 
     @property
     def gauss_markov_bias(self) -> np.ndarray:
@@ -552,33 +558,24 @@ class RealisticImu:
         return [fx, fy, fz, w[0], w[1], w[2]]
 
     def _buffers(self) -> None:
-        """The work arrays of :meth:`update`, made once: the linear chain's input ``z =
-        [state; x; gm; sin(k theta); cos(k theta)]`` (the sines and cosines written in
-        place, as (sub, rotor, harmonic) views), the shaft angles per internal sample and
-        their multiples. In the 1 kHz loop the numpy calls on these few dozen numbers cost
-        more than their arithmetic, so each step only writes into them."""
+        """The work arrays of :meth:`update` (:func:`sim.realism_kernels.imu_step`), made
+        once: the chain's input z, the mount truth and bias, the rotor speeds, the output,
+        the full-scale bounds; the sines and cosines in z as (sub, rotor, harmonic) views
+        for the explicit path."""
         ns, n_rot, n_h = self._state.size, self.shaft_angle_rad.size, self._orders.size
         m = self._sub * n_rot * n_h if self._vibrate else 0
-        self._z = np.zeros(ns + 12 + 2 * m)
         rows = self._sub if m else 0
+        self._z = np.zeros(ns + 12 + 2 * m)
         self._z_sin = self._z[ns + 12:ns + 12 + m].reshape(rows, n_rot, n_h)
         self._z_cos = self._z[ns + 12 + m:].reshape(rows, n_rot, n_h)
-        self._n_rot = n_rot
-        #: the filter state as a list when the last step left it so (else None: the array)
-        self._state_list: list[float] | None = None
-        self._om_dt = np.zeros(n_rot)
-        self._gain = np.zeros(n_rot)
-        self._ang = np.zeros((self._sub, n_rot))
-        self._karg = np.zeros((self._sub, n_rot, n_h))
-        self._sub_col = self._sub_t[:, None]
-        self._ang_col = self._ang[:, :, None]
-        # the sines then the cosines, (2, sub, rotor, harmonic), and the gain per rotor
-        self._z_vib = self._z[ns + 12:].reshape(2, rows, n_rot, n_h)
-        self._gain_col = self._gain[None, None, :, None]
-        self._vib_scaled = math.isfinite(self._vib_ref_omega2)
+        self._x = np.zeros(12)
+        self._om = np.zeros(n_rot)
+        self._out = np.zeros(6)
+        self._bounds = np.array([self._norm_a, self._norm_g, self._vib_a, self._vib_g,
+                                 self.cfg.accel_full_scale_mps2, self.cfg.gyro_full_scale_rad_s])
 
     def update(self, dt_s: float, specific_force_frd_mps2: Vec3, rates_frd_rad_s: Vec3,
-               rotor_omega_rad_s: list[float] | tuple[float, ...] = ()) -> tuple[Vec3, Vec3]:
+               rotor_omega_rad_s: Sequence[float] = ()) -> tuple[Vec3, Vec3]:
         """One 1 ms output sample (accel [m/s^2], gyro [rad/s])."""
         cfg = self.cfg
         xl = self._mount(dt_s, specific_force_frd_mps2, rates_frd_rad_s)
@@ -589,68 +586,36 @@ class RealisticImu:
             self._gm_i += 1
         else:
             gml = [0.0] * 6
-        z = self._z
-        ns = self._state.size
-        if self._vibrate:
-            # per rotor in Python floats (the same IEEE products as numpy's, and 4 numbers
-            # are cheaper there): the advance over the period and the amplitude's gain
-            oms = list(rotor_omega_rad_s[:self._n_rot])
-            oms += [0.0] * (self._n_rot - len(oms))
-            self._om_dt[:] = [w * dt_s for w in oms]
-            # shaft angle of each rotor at each internal sample: (sub, rotor)
-            ang = self._ang
-            np.multiply(self._sub_col, self._om_dt, out=ang)
-            np.add(ang, self.shaft_angle_rad, out=ang)
-            self.shaft_angle_rad = np.mod(ang[-1], 2.0 * math.pi)
-            karg = self._karg  # (sub, rotor, harmonic)
-            np.multiply(self._ang_col, self._orders, out=karg)
-            np.sin(karg, out=self._z_sin)
-            np.cos(karg, out=self._z_cos)
-            if self._vib_scaled:  # sines and cosines (one block in z) times (omega / ref)^2
-                ref2 = self._vib_ref_omega2
-                self._gain[:] = [w * w / ref2 for w in oms]
-                np.multiply(self._z_vib, self._gain_col, out=self._z_vib)
-        if not self._settled:  # start settled on the first input (no start-up transient)
-            self._state = self._ss[4] @ (np.array(xl) @ self._lin_t + np.asarray(gml))
-            self._state_list = None
-            self._settled = True
-        if not cfg.clipping_enabled or self._within_scale(xl, gml):
-            if self._state_list is None:
-                z[:ns] = self._state
-                z[ns:ns + 12] = xl + gml
-            else:  # the state as the last product gave it, with x and gm: one write
-                z[:ns + 12] = self._state_list + xl + gml
-            r = self._fast @ z
-            o = r.tolist()
-            self._state = r[6:]
-            self._state_list = o[6:]
+        x = self._x
+        x[:] = xl + gml
+        om = self._om
+        if len(rotor_omega_rad_s) == om.size:
+            om[:] = rotor_omega_rad_s
         else:
-            self._state_list = None
+            k = min(len(rotor_omega_rad_s), om.size)
+            om[:k] = rotor_omega_rad_s[:k]
+            om[k:] = 0.0
+        if not self._settled:  # start settled on the first input (no start-up transient)
+            self._state[:] = self._ss[4] @ (x[:6] @ self._lin_t + x[6:])
+            self._settled = True
+        if self._imu_step(self._fast, self._z, self._state, self.shaft_angle_rad, om, dt_s,
+                          self._sub_t, self._orders, self._vibrate, self._vib_ref_omega2,
+                          cfg.clipping_enabled, self._bounds, x, self._out):
+            o = self._out.tolist()
+        else:  # an internal sample may reach full scale: each one through the clip
             n = self._sub
-            xs = np.broadcast_to(np.array(xl), (n, 6))
+            xs = np.broadcast_to(x[:6], (n, 6))
             if self._vibrate:
                 m = self._z_sin.size // n
                 xs = xs + (self._z_sin.reshape(n, m) @ self._vib_cos
                            + self._z_cos.reshape(n, m) @ self._vib_sin)
-            ys = xs @ self._lin_t + np.asarray(gml)
+            ys = xs @ self._lin_t + x[6:]
             self._clip(ys)
-            _, g, h, kk, _ = self._ss
+            phi, g, h, kk, _ = self._ss
             u = ys.reshape(-1)
-            out = h @ self._state + kk @ u
-            self._state = self._ss[0] @ self._state + g @ u
-            o = out.tolist()
+            o = (h @ self._state + kk @ u).tolist()
+            self._state[:] = phi @ self._state + g @ u
         return self.base.update(dt_s, (o[0], o[1], o[2]), (o[3], o[4], o[5]))
-
-    def _within_scale(self, x: list[float], gm: list[float]) -> bool:
-        cfg = self.cfg
-        xa = max(abs(x[0]), abs(x[1]), abs(x[2]))
-        xg = max(abs(x[3]), abs(x[4]), abs(x[5]))
-        ga = max(abs(gm[0]), abs(gm[1]), abs(gm[2]))
-        gg = max(abs(gm[3]), abs(gm[4]), abs(gm[5]))
-        # the gyro rows also carry g-sensitivity times the accel: bound with both
-        bound_a = self._norm_a * (xa + self._vib_a) + ga
-        bound_g = self._norm_g * (max(xa, xg) + max(self._vib_a, self._vib_g)) + gg
-        return bound_a < cfg.accel_full_scale_mps2 and bound_g < cfg.gyro_full_scale_rad_s
 
     def _fast_matrix(self, lin: np.ndarray, n_rh: int) -> np.ndarray:
         """One matrix for the whole linear chain over one output period: ``[out; state'] =

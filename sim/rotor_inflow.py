@@ -61,36 +61,23 @@ class InflowThrust:
         #: solidity times lift-curve slope [1/rad]
         self.sigma_a = 2.0 * self.ct0 / margin
         self._lam = self.lambda_h
-        self._half_sa = 0.5 * self.sigma_a
-        self._lam_c_min = VORTEX_RING_LIMIT * self.lambda_h
+        #: half of sigma a [1/rad] and the lowest axial velocity ratio modelled [-]
+        self.half_sigma_a = 0.5 * self.sigma_a
+        self.lam_c_min = VORTEX_RING_LIMIT * self.lambda_h
 
     def ratio(self, climb_mps: float, edgewise_mps: float, omega_rad_s: float) -> float:
         """The thrust over its hover value at this rotor speed [-] for the hub's velocity
         relative to the air: ``climb_mps`` along the rotor axis (positive: the rotor moves
         towards its thrust), ``edgewise_mps`` in the disc's plane (>= 0). Two Newton steps
-        on the inflow from the last call's (the inflow changes little in 1 ms)."""
-        tip = abs(omega_rad_s) * self.radius_m
-        if tip < 1.0:  # a rotor all but stopped: no thrust to scale
-            return 1.0
-        lam_c = climb_mps / tip
-        if lam_c < self._lam_c_min:
-            lam_c = self._lam_c_min
-        mu = edgewise_mps / tip
-        half_sa = self._half_sa
-        mu2 = mu * mu
-        th = self.theta_75_rad * (1.0 + 1.5 * mu * mu) / 3.0
-        lam = self._lam
-        # two Newton steps, unrolled (this runs per rotor at 1 kHz)
-        s = math.sqrt(mu2 + lam * lam)
-        ct = half_sa * (th - 0.5 * lam)
-        lam -= (lam - lam_c - ct / (2.0 * s)) / (
-            1.0 + half_sa / (4.0 * s) + ct * lam / (2.0 * s ** 3))
-        s = math.sqrt(mu2 + lam * lam)
-        ct = half_sa * (th - 0.5 * lam)
-        lam -= (lam - lam_c - ct / (2.0 * s)) / (
-            1.0 + half_sa / (4.0 * s) + ct * lam / (2.0 * s ** 3))
-        self._lam = lam
-        return max(0.0, half_sa * (th - 0.5 * lam)) / self.ct0
+        on the inflow from the last call's (the inflow changes little in 1 ms). The
+        equations are :func:`sim.realism_kernels.inflow_ratio`'s, which the realised
+        vehicle's compiled rotor step runs per rotor."""
+        from sim.realism_kernels import inflow_ratio
+
+        r, self._lam = inflow_ratio(self._lam, climb_mps, edgewise_mps, omega_rad_s,
+                                    self.radius_m, self.lam_c_min, self.half_sigma_a,
+                                    self.theta_75_rad, self.ct0)
+        return float(r)
 
     def solve(self, climb_mps: float, edgewise_mps: float, omega_rad_s: float) -> float:
         """:meth:`ratio` iterated to convergence (for tests and tables; no warm start)."""

@@ -311,7 +311,6 @@ class RealisticRotors:
         self._axes = veh.axis_frd
         self._hubs = veh.hub_frd_m(af)
         self._tilted = any(a != NOMINAL_AXIS_FRD for a in self._axes)
-        self._hub_axes = list(zip(self._hubs, self._axes, strict=True))
         self._rng = rng
         self._alpha_dt = -1.0
         self._alpha: list[tuple[float, float]] = []
@@ -333,6 +332,23 @@ class RealisticRotors:
         self.force_frd_n: Vec3 = (0.0, 0.0, 0.0)
         self.moment_frd_nm: Vec3 = (0.0, 0.0, 0.0)
         self.shaft_power_w = 0.0
+        # the compiled step's arrays (sim.realism_kernels.rotor_step), made once
+        f64 = np.float64
+        self._a_kt, self._a_kq = np.array(self._kt, f64), np.array(self._kq, f64)
+        self._a_signs = np.array(self._signs, f64)
+        self._a_axes, self._a_hubs = np.array(self._axes, f64), np.array(self._hubs, f64)
+        self._a_up, self._a_down = np.zeros(n), np.zeros(n)
+        self._a_omega, self._a_thrust = np.zeros(n), np.zeros(n)
+        self._a_cmd, self._a_noise = np.zeros(n), np.zeros(n)
+        self._a_air, self._a_rates = np.zeros(3), np.zeros(3)
+        self._a_wrench = np.zeros(7)
+        inflow = self._inflow or []
+        self._a_inflow = np.array([[m.radius_m, m.lam_c_min, m.half_sigma_a, m.theta_75_rad,
+                                    m.ct0] for m in inflow], f64).reshape(len(inflow), 5)
+        self._a_lam = np.array([m.lambda_h for m in inflow], f64)
+        from sim.realism_kernels import rotor_step  # numba: only a realised vehicle pays it
+
+        self._rotor_step = rotor_step
 
     def _alphas(self, dt_s: float) -> list[tuple[float, float]]:
         if dt_s != self._alpha_dt:
@@ -359,94 +375,33 @@ class RealisticRotors:
         """Advance every motor by ``dt_s`` [s]; ``air_vel_frd_mps`` is the body's velocity
         relative to the air at the CG [m/s, body FRD], ``rates_frd_rad_s`` its rates."""
         cfg = self.cfg
-        alphas = self._alphas(dt_s)
+        if dt_s != self._alpha_dt:
+            for i, (up, down) in enumerate(self._alphas(dt_s)):
+                self._a_up[i], self._a_down[i] = up, down
         wmax = self._wmax
         if self.battery is not None:
             wmax = wmax * (self.battery.voltage_v / self._v_full)
-        noise = self._step_noise(dt_s) if cfg.noise_enabled else None
-        inflow = self._inflow
-        hub_air = (self._hub_air(air_vel_frd_mps, rates_frd_rad_s)
-                   if inflow is not None or cfg.drag_enabled else [])
-        om, th = self.omega_rad_s, self.thrust_n
-        kt, kq, signs, wmin = self._kt, self._kq, self._signs, self._wmin
-        tilted = self._tilted
-        n_cmd = len(commands)
-        torque = 0.0
-        mx = my = 0.0
-        power = 0.0
-        for i in range(self._n):
-            u = commands[i] if i < n_cmd else 0.0
-            if not armed or u != u:  # NaN means "not set": motor off
-                target = 0.0
-            else:
-                u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
-                target = u * wmax
-                if target < wmin:
-                    target = wmin
-            a_up, a_down = alphas[i]
-            w0 = om[i]
-            w = w0 + (a_up if target > w0 else a_down) * (target - w0)
-            om[i] = w
-            t = kt[i] * w * w
-            if inflow is not None:
-                px, py, pz, climb = hub_air[i]
-                t *= inflow[i].ratio(climb, math.sqrt(px * px + py * py + pz * pz), w)
-            th[i] = t if noise is None else t * (1.0 + noise[i])
-            q = kq[i] * w * w
-            power += q * w
-            if tilted:  # the reaction torque is about the tilted axis: -sign q n
-                ax, ay, az = self._axes[i]
-                sg = signs[i]
-                mx -= sg * q * ax
-                my -= sg * q * ay
-                torque -= sg * q * az
-            else:
-                torque += signs[i] * q
-        fx = fy = fz = 0.0
-        if cfg.drag_enabled:
-            fx, fy, fz, dmx, dmy, dmz = self._drag(hub_air)
-            mx += dmx
-            my += dmy
-            torque += dmz
+        if cfg.noise_enabled:
+            self._a_noise[:] = self._step_noise(dt_s)
+        n_cmd = min(len(commands), self._n)
+        self._a_cmd[:n_cmd] = commands[:n_cmd]
+        self._a_air[:] = air_vel_frd_mps
+        self._a_rates[:] = rates_frd_rad_s
+        out = self._a_wrench
+        self._rotor_step(dt_s, self._a_cmd, n_cmd, armed, wmax, self._wmin, self._a_up,
+                         self._a_down, self._a_omega, self._a_kt, self._a_kq, self._a_signs,
+                         self._a_axes, self._a_hubs, self._tilted, self._a_noise,
+                         cfg.noise_enabled, self._inflow is not None, self._a_inflow,
+                         self._a_lam, cfg.drag_enabled,
+                         cfg.rotor_drag_coeff_n_per_rad_s_per_mps,
+                         cfg.flapping_coeff_nm_per_rad_s_per_mps, self._a_air, self._a_rates,
+                         self._a_thrust, out)
+        self.omega_rad_s = self._a_omega.tolist()
+        self.thrust_n = self._a_thrust.tolist()
+        torque, fx, fy, fz, mx, my, power = out.tolist()
         self.yaw_torque_nm = torque
         self.force_frd_n = (fx, fy, fz)
         self.moment_frd_nm = (mx, my, 0.0)
         self.shaft_power_w = power
         if self.battery is not None:
             self.battery.update(dt_s, power)
-
-    def _hub_air(self, v: Vec3, w: Vec3) -> list[tuple[float, float, float, float]]:
-        """Each hub's air-relative velocity ``v + w x r`` [m/s, FRD] split on its rotor's
-        axis ``n`` (up): (the in-plane part x, y, z; the part along ``n``)."""
-        p, q, r = w
-        v0, v1, v2 = v
-        out = []
-        for (rx, ry, rz), (nx, ny, nz) in self._hub_axes:
-            vx = v0 + q * rz - r * ry
-            vy = v1 + r * rx - p * rz
-            vz = v2 + p * ry - q * rx
-            d = vx * nx + vy * ny + vz * nz
-            out.append((vx - d * nx, vy - d * ny, vz - d * nz, d))
-        return out
-
-    def _drag(self, hub_air: list[tuple[float, float, float, float]]
-              ) -> tuple[float, float, float, float, float, float]:
-        """Rotor drag and blade flapping summed over the rotors: (force, moment about CG)."""
-        cd = self.cfg.rotor_drag_coeff_n_per_rad_s_per_mps
-        cf = self.cfg.flapping_coeff_nm_per_rad_s_per_mps
-        fx = fy = fz = mx = my = mz = 0.0
-        for ((rx, ry, rz), (nx, ny, nz)), (px, py, pz, _), w in zip(
-                self._hub_axes, hub_air, self.omega_rad_s, strict=True):
-            k = abs(w)
-            kd = -k * cd
-            kf = k * cf
-            gx, gy, gz = kd * px, kd * py, kd * pz
-            fx += gx
-            fy += gy
-            fz += gz
-            # the drag force's moment about the CG (r x g) and the flapping moment
-            # |omega| c_f (v_perp x n)
-            mx += ry * gz - rz * gy + kf * (py * nz - pz * ny)
-            my += rz * gx - rx * gz + kf * (pz * nx - px * nz)
-            mz += rx * gy - ry * gx + kf * (px * ny - py * nx)
-        return fx, fy, fz, mx, my, mz

@@ -196,7 +196,7 @@ def test_after_the_parts_low_pass_and_decimation_the_lines_are_filtered_and_alia
     assert 0.2 < gain(180.0) < 0.35
 
 
-def test_the_explicit_path_near_full_scale_agrees_with_the_one_matrix_path(monkeypatch):
+def test_the_explicit_path_near_full_scale_agrees_with_the_one_matrix_path():
     # GIVEN the vibrating, filtered part (blade-pass lines of 1.5 m/s^2 per rotor) with a
     #       full scale of 16.3 m/s^2: the conservative bound (|f| + 4 x 1.5) reaches it
     #       when |f| is 10.5, while the four lines' sum stays short of their 6 m/s^2 bound
@@ -204,14 +204,14 @@ def test_the_explicit_path_near_full_scale_agrees_with_the_one_matrix_path(monke
     free = make(replace(base, clipping_enabled=False))
     near = make(replace(base, accel_full_scale_mps2=16.3))
     paths = []
-    within = RealisticImu._within_scale
+    step = near._imu_step
 
-    def spy(self, x, gm):
-        ok = within(self, x, gm)
-        paths.append(ok)
-        return ok
+    def spy(*args):
+        linear = step(*args)
+        paths.append(linear)
+        return linear
 
-    monkeypatch.setattr(RealisticImu, "_within_scale", spy)
+    near._imu_step = spy
     # WHEN the rotor speeds change (and one list comes short) while the specific force
     #      swings, so that the explicit path and the one-matrix path alternate
     rng = np.random.default_rng(4)
