@@ -36,6 +36,10 @@ def add_experiments_parser(sub: Any) -> None:
                    help=f"comma-separated experiments to run (default all: {','.join(GROUPS)})")
     e.add_argument("--timeout", type=float, default=RUN_TIMEOUT_S,
                    help="stop a flight after this long [s]")
+    e.add_argument("--fresh", action="store_true",
+                   help="fly every flight again (by default a rerun into the same --out "
+                        "takes the flights that finished there: each run dir's "
+                        "experiments_done.json holds its spec's hash and result)")
 
 
 def _children_cpu_s() -> float:
@@ -83,12 +87,14 @@ def run_experiments(args: argparse.Namespace, runner: Runner | None = None) -> i
 
     def progress(r: RunResult, k: int, n: int) -> None:
         print(f"sitl experiments: [{k}/{n}] {r.spec.run_id}: {r.status}"
-              + (f" ({r.reason})" if r.reason else "") + f", {r.wall_s:.0f} s",
+              + (f" ({r.reason})" if r.reason else "") + f", {r.wall_s:.0f} s"
+              + (" (finished before)" if r.extra.get("resumed") else ""),
               file=sys.stderr, flush=True)
 
     go = runner if runner is not None else (
         lambda s, d: fly(s, d, timeout_s=float(args.timeout)))
-    results = run_all(specs, runs_dir, args.jobs, go, progress)
+    results = run_all(specs, runs_dir, args.jobs, go, progress,
+                      resume=not getattr(args, "fresh", False))
     wall = time.monotonic() - t0
     meta = {
         "command": "sitl experiments --out " + _rel(out)

@@ -5,8 +5,10 @@ read from the run's own records (:func:`run_extras`)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -23,6 +25,9 @@ from sitl.experiments.planning import FIG7_SCALE_BAND, RunSpec
 from wire.vio import VS_QUAL_CODES
 
 RUN_TIMEOUT_S = 900.0
+#: a finished flight's record in its run dir: the spec's hash and its result (a rerun into
+#: the same DIR takes it instead of flying again)
+DONE_MARKER = "experiments_done.json"
 MAV_CMD_NAV_LAND = 21
 MAX_LOST_FRACTION = 0.1  # tracking lost longer than this share of the hover: not counted
 
@@ -215,25 +220,112 @@ def run_extras(out: Path, report: dict[str, Any]) -> dict[str, Any]:
                                          window_mask(t, h0, end))}
 
 
+def _plain(x: Any) -> Any:
+    """``x`` with numpy scalars and arrays as Python, NaN kept (a marker is read back by
+    Python's json, and a figure's NaN must stay a NaN)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def result_doc(r: RunResult) -> dict[str, Any]:
+    """A :class:`RunResult` as JSON (the spec left out: the flight says it)."""
+    return {"status": r.status, "reason": r.reason, "wall_s": r.wall_s,
+            "out_dir": r.out_dir, "report": _plain(r.report), "notes": list(r.notes),
+            "extra": _plain(r.extra)}
+
+
+def result_from(doc: dict[str, Any], spec: RunSpec, out_dir: str | None = None) -> RunResult:
+    """The :class:`RunResult` of ``spec`` that :func:`result_doc` wrote."""
+    return RunResult(spec, str(doc["status"]), str(doc["reason"]), float(doc["wall_s"]),
+                     out_dir or str(doc["out_dir"]), doc.get("report"),
+                     tuple(doc.get("notes") or ()), dict(doc.get("extra") or {}))
+
+
+def _file_digest(path: str | None) -> str:
+    if not path:
+        return ""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return "missing"
+
+
+def spec_hash(spec: RunSpec) -> str:
+    """What makes ``spec``'s flight: its fields, and the contents of the scenario and
+    parameter files it names (``sitl experiments`` writes them into DIR each run; a
+    changed one is a new flight)."""
+    doc = {"run_id": spec.run_id, "group": spec.group, "label": spec.label,
+           "seed": spec.seed, "env": spec.env, "companion_args": list(spec.companion_args),
+           "run_args": list(spec.run_args), "scenario": _file_digest(spec.scenario),
+           "params": _file_digest(spec.params_file)}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def write_done(run_dir: Path, r: RunResult) -> None:
+    """``run_dir/experiments_done.json`` for the finished ``r``: written to a temporary
+    name and renamed, so that a marker is whole or absent."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = run_dir / f".{DONE_MARKER}.tmp"
+    tmp.write_text(json.dumps({"hash": spec_hash(r.spec), "result": result_doc(r)},
+                              indent=1) + "\n")
+    os.replace(tmp, run_dir / DONE_MARKER)
+
+
+def read_done(run_dir: Path, spec: RunSpec) -> RunResult | None:
+    """The result a finished flight of ``spec`` left in ``run_dir``; None when there is
+    none, or it was written for another spec (then the flight is flown again)."""
+    try:
+        doc = json.loads((run_dir / DONE_MARKER).read_text())
+        if doc.get("hash") != spec_hash(spec):
+            return None
+        return result_from(doc["result"], spec, str(run_dir))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def run_all(specs: Sequence[RunSpec], runs_dir: Path, jobs: int = 2,
             runner: Runner | None = None,
-            progress: Callable[[RunResult, int, int], None] | None = None) -> list[RunResult]:
-    """Fly every spec, ``jobs`` at a time (longest first); results in ``specs`` order."""
+            progress: Callable[[RunResult, int, int], None] | None = None,
+            resume: bool = False) -> list[RunResult]:
+    """Fly every spec, ``jobs`` at a time (longest first); results in ``specs`` order.
+
+    ``resume``: a spec whose run dir holds its finished result (:func:`read_done`, written
+    by :func:`write_done` after each flight that ran; not after a runner error) is not
+    flown again; its result is taken from there and reported to ``progress`` at once."""
     go: Runner = runner if runner is not None else fly
     order = sorted(range(len(specs)), key=lambda i: (specs[i].env != "outdoor",
                                                        specs[i].group != "fig10", i))
     results: dict[int, RunResult] = {}
     done = 0
+    if resume:
+        for i in order:
+            prev = read_done(runs_dir / specs[i].run_id, specs[i])
+            if prev is not None:
+                prev.extra["resumed"] = True
+                results[i] = prev
+                done += 1
+                if progress is not None:
+                    progress(prev, done, len(specs))
+    todo = [i for i in order if i not in results]
 
     def one(i: int) -> tuple[int, RunResult]:
         try:
-            return i, go(specs[i], runs_dir)
+            r = go(specs[i], runs_dir)
         except Exception as exc:  # noqa: BLE001 - one broken run must not end the others
             return i, RunResult(specs[i], "failed", f"runner error: {exc!r}", 0.0,
                                 str(runs_dir / specs[i].run_id))
+        write_done(runs_dir / specs[i].run_id, r)
+        return i, r
 
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        for i, res in pool.map(one, order):
+        for i, res in pool.map(one, todo):
             results[i] = res
             done += 1
             if progress is not None:

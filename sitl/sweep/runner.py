@@ -25,10 +25,16 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol, cast
 
-import numpy as np
-
 from sitl.experiments.planning import RunSpec
-from sitl.experiments.runner import RUN_TIMEOUT_S, Runner, RunResult, fly, run_all
+from sitl.experiments.runner import (
+    RUN_TIMEOUT_S,
+    Runner,
+    RunResult,
+    fly,
+    result_doc,
+    result_from,
+    run_all,
+)
 from sitl.sweep.spec import Flight, SweepRunSpec
 
 MARKER = "sweep_done.json"
@@ -71,34 +77,6 @@ class SweepState:
 
 
 # --------------------------------------------------------------------------- markers
-def _plain(x: Any) -> Any:
-    """``x`` with numpy scalars and arrays as Python, NaN kept (the marker is read back by
-    Python's json, and a figure's NaN must stay a NaN)."""
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _plain(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
-
-
-def result_doc(r: RunResult) -> dict[str, Any]:
-    """A :class:`RunResult` as JSON (the spec left out: the flight says it)."""
-    return {"status": r.status, "reason": r.reason, "wall_s": r.wall_s,
-            "out_dir": r.out_dir, "report": _plain(r.report), "notes": list(r.notes),
-            "extra": _plain(r.extra)}
-
-
-def result_from(doc: dict[str, Any], spec: SweepRunSpec, out_dir: str | None = None
-                ) -> RunResult:
-    return RunResult(spec, str(doc["status"]), str(doc["reason"]), float(doc["wall_s"]),
-                     out_dir or str(doc["out_dir"]), doc.get("report"),
-                     tuple(doc.get("notes") or ()), dict(doc.get("extra") or {}))
-
-
 def write_marker(run_dir: Path, flight: Flight, r: RunResult, cpu_s: float,
                  where: dict[str, str] | None = None) -> None:
     """``run_dir/sweep_done.json``: written to a temporary name and renamed, so a marker

@@ -248,6 +248,42 @@ def test_a_runner_exception_is_a_failed_flight(tmp_path):
     assert "no such file" in rs[0].reason
 
 
+def test_a_rerun_takes_the_finished_flights_and_flies_the_rest(tmp_path):
+    # GIVEN the two Table I flights, one flown, the other ended by a runner error
+    specs = ex.plan(tmp_path, seeds=1, groups=("table1",))
+    calls, killed = [], []
+
+    def counting(spec, runs_dir):
+        calls.append(spec.run_id)
+        if spec.env == "indoor" and not killed:
+            killed.append(spec.run_id)
+            raise OSError("killed")
+        return ex.RunResult(spec, "ok", "", 12.5, str(runs_dir / spec.run_id),
+                            {"hover_rms_m": {"xy": 0.01 * spec.seed}}, ("a note",),
+                            {"scale": {"rms_pct": float("nan")}})
+
+    first = ex.run_all(specs, tmp_path / "runs", jobs=1, runner=counting, resume=True)
+    assert sorted(r.status for r in first) == ["failed", "ok"]
+    # WHEN the same plan runs again into the same DIR
+    calls.clear()
+    again = ex.run_all(specs, tmp_path / "runs", jobs=1, runner=counting, resume=True)
+    # THEN only the flight without a finished result flies; the other's result is kept
+    assert calls == [s.run_id for s in specs if s.env == "indoor"]
+    kept = next(r for r in again if r.spec.env == "outdoor")
+    assert kept.status == "ok" and kept.wall_s == 12.5 and kept.notes == ("a note",)
+    assert kept.report == {"hover_rms_m": {"xy": 0.01}}
+    assert math.isnan(kept.extra["scale"]["rms_pct"]) and kept.extra["resumed"] is True
+    # a changed scenario file is another flight, and without resume everything flies
+    calls.clear()
+    sc = next(s for s in specs if s.env == "outdoor").scenario
+    Path(sc).write_text(Path(sc).read_text().replace('"seed"', '"seed" ', 1))
+    ex.run_all(specs, tmp_path / "runs", jobs=1, runner=counting, resume=True)
+    assert calls == [s.run_id for s in specs if s.env == "outdoor"]
+    calls.clear()
+    ex.run_all(specs, tmp_path / "runs", jobs=1, runner=counting)
+    assert sorted(calls) == sorted(s.run_id for s in specs)
+
+
 def test_unknown_experiment_is_a_usage_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "sitl.launcher", "experiments", "--out",
                         str(tmp_path), "--only", "table9"], capture_output=True, text=True,
