@@ -20,6 +20,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MAVLINK20=1 \
+    NUMBA_CACHE_DIR=/opt/numba-cache \
     PATH=/opt/venv/bin:$PATH
 
 # The project installs into a venv (Debian's own python3 refuses system-wide pip, PEP 668)
@@ -52,9 +53,11 @@ RUN set -eu; \
     rm -rf /app/build /app/*.egg-info; \
     pip check; \
     python -c "import zenoh, cv2, jsbsim, pymavlink, sim, companion, autopilot_shim, gcs_cli"; \
+    python -m sim.realism_kernels; \
     useradd --create-home --uid 1000 monoflight; \
     mkdir -p /data; \
-    chown monoflight /data
+    chown monoflight /data; \
+    chown -R monoflight "$NUMBA_CACHE_DIR"
 USER monoflight
 
 # Logs (the autopilot's .tlog, the sim's truth record) go to /data; compose mounts a volume.

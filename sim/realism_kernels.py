@@ -205,3 +205,28 @@ def rotor_step(dt_s: float, commands: np.ndarray, n_commands: int, armed: bool,
     wrench[4] = mx
     wrench[5] = my
     wrench[6] = power
+
+
+def warm() -> None:
+    """Compile (and cache) every kernel with the argument types the sim passes: one step of
+    a realistic :class:`~sim.simulation.Simulation` on the default airframe and profile.
+    The Docker image runs it at build time (``python -m sim.realism_kernels``), so that a
+    container's first flight does not spend seconds compiling."""
+    from sim.airframe import load_airframe
+    from sim.realism import DEFAULT_PROFILE, load_realism
+    from sim.scenario import Scenario
+    from sim.simulation import Simulation
+
+    af = load_airframe("airframes/pelican.json")
+    sim = Simulation(af, Scenario(name="warm", takeoff_alt_m=1.0, hover_s=1.0), seed=1,
+                     realism=load_realism(DEFAULT_PROFILE))
+    try:
+        sim.sensors()
+        sim.step([af.hover_command] * len(af.rotors), True)
+        inflow_ratio(0.05, 0.0, 0.0, 500.0, 0.127, -0.03, 0.3, 0.2, 0.01)
+    finally:
+        sim.close()
+
+
+if __name__ == "__main__":
+    warm()
