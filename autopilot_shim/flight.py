@@ -205,6 +205,8 @@ class FlightCore:
         self.accel_ned_mps2: Vec3 = (0.0, 0.0, 0.0)
         self.pressure_alt_m = math.nan
         self.last_sensor: SensorInput | None = None
+        #: sim time of the newest barometer sample [us] (-1: none yet)
+        self.baro_time_usec = -1
         # every IMU sample integrated, for the telemetry's interval means (anti-aliasing)
         self.imu_integrator = ImuIntegrator()
         # the rate loop flies on the filtered gyro; the estimators integrate the raw one
@@ -327,6 +329,7 @@ class FlightCore:
                 self.commander.events.append(f"Vision delay {d * 1e3:.0f} ms (found in flight)")
         g_f = self.gyro_filter.update(dt, s.gyro_frd_rad_s)
         if s.baro_new:
+            self.baro_time_usec = s.time_usec
             self.pressure_alt_m = s.pressure_alt_m
         cmd = self.commander
         att = self.att

@@ -145,6 +145,7 @@ class Telemetry:
         self.battery = Battery()
         self.boot_wall_usec = boot_wall_usec
         self._imu_marks: dict[str, ImuMark] = {}  # per link: the IMU totals at its last HIGHRES_IMU
+        self._baro_marks: dict[str, int] = {}  # per link: the baro sample last sent [us]
         self._builders: dict[int, Callable[[], mavlink.MAVLink_message]] = {
             M.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
             M.MAVLINK_MSG_ID_ATTITUDE: self.attitude,
@@ -174,6 +175,8 @@ class Telemetry:
         """
         if msgid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
             return self.highres_imu(link)
+        if msgid == M.MAVLINK_MSG_ID_SCALED_PRESSURE:
+            return self.scaled_pressure(link)
         f = self._builders.get(msgid)
         return f() if f is not None else None
 
@@ -273,11 +276,23 @@ class Telemetry:
             self.core.time_usec, a[0], a[1], a[2], g[0], g[1], g[2], mg[0], mg[1], mg[2],
             pa, 0.0, alt, tc, 0b1_1110_1111_1111, 0)
 
-    def scaled_pressure(self) -> mavlink.MAVLink_message:
-        s = self.core.last_sensor
+    def scaled_pressure(self, link: str | None = None) -> mavlink.MAVLink_message | None:
+        """The newest barometer sample, stamped with its own time. On a stream (``link``)
+        only a new sample is sent, as PX4 streams a sensor topic when it updates: at the
+        stream's 100 Hz and the barometer's 50 Hz every reading went out twice, and a
+        receiver fusing each message (the companion's scale EKF) counted it twice. A
+        one-off request gets the newest sample whatever was sent."""
+        core = self.core
+        t_baro = core.baro_time_usec
+        if link is not None:
+            if t_baro < 0 or self._baro_marks.get(link) == t_baro:
+                return None
+            self._baro_marks[link] = t_baro
+        s = core.last_sensor
         pa = s.abs_pressure_hpa if s else math.nan
         tc = s.temperature_degc if s and math.isfinite(s.temperature_degc) else 0.0
-        return M.MAVLink_scaled_pressure_message(self._ms, pa, 0.0, int(round(tc * 100)),
+        stamp_ms = (t_baro if t_baro >= 0 else core.time_usec) // 1000
+        return M.MAVLink_scaled_pressure_message(stamp_ms, pa, 0.0, int(round(tc * 100)),
                                                  int(round(tc * 100)))
 
     # -- status ----------------------------------------------------------------------

@@ -64,3 +64,37 @@ def test_sys_status_reports_prearm_unhealthy_until_attitude_and_position_are_goo
     pre = mavlink.MAV_SYS_STATUS_PREARM_CHECK
     assert st.onboard_control_sensors_present & pre
     assert not st.onboard_control_sensors_health & pre
+
+
+def test_scaled_pressure_streams_each_barometer_sample_once_stamped_with_its_time():
+    # GIVEN the core at 1 kHz with a 50 Hz barometer (a new reading every 20th sample), and
+    #       two links streaming SCALED_PRESSURE at its default 100 Hz
+    from autopilot_shim.flight import SensorInput
+
+    core = FlightCore(ParamStore())
+    tel = Telemetry(core)
+    streams = {name: StreamSet({mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: 100.0})
+               for name in ("gcs", "onboard")}
+    sent: dict[str, list[tuple[int, float]]] = {name: [] for name in streams}
+    readings = []
+    assert tel.build(mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE, "gcs") is None  # none yet
+    for k in range(1, 1011):  # readings for 1 s, then 10 ms for the streams to catch up
+        t_us = k * 1000
+        new = k % 20 == 0 and k <= 1000
+        p_hpa = 1000.0 + 0.001 * k if new else (readings[-1][1] if readings else 1000.0)
+        if new:
+            readings.append((t_us // 1000, p_hpa))
+        core.tick(SensorInput(t_us, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0), (0.2, 0.0, 0.4),
+                              False, 0.0, new, p_hpa, 20.0))
+        for name, st in streams.items():
+            for mid in st.due(t_us):
+                m = tel.build(mid, name)
+                if m is not None:
+                    sent[name].append((int(m.time_boot_ms), float(m.press_abs)))
+    # THEN each link gets every reading exactly once, at the reading's own time
+    for name in streams:
+        assert sent[name] == readings
+    assert len(readings) == 50
+    # and a one-off request (no link) always answers with the newest reading
+    m = tel.build(mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE)
+    assert (m.time_boot_ms, m.press_abs) == pytest.approx(readings[-1])

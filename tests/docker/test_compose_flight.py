@@ -275,12 +275,13 @@ def _tlog(f: Flight) -> list[Any]:
 def _tlog_events(f: Flight) -> dict[str, float]:
     """Sim times [s] of the go-to, of the land command and of the first disarmed HEARTBEAT
     after it. The tlog's record times are a fixed base plus sim time: the base is read off
-    the first SCALED_PRESSURE (its time_boot_ms is the autopilot's clock, the sim's)."""
+    the autopilot's first ATTITUDE (its time_boot_ms is the autopilot's clock, the sim's,
+    when sent; SCALED_PRESSURE carries its sample's time)."""
     base_us, ev = None, {}
     for rec in _tlog(f):
         m = rec.msg
         kind = m.get_type()
-        if kind == "SCALED_PRESSURE" and base_us is None:
+        if kind == "ATTITUDE" and m.get_srcComponent() == 1 and base_us is None:
             base_us = rec.time_usec - 1000 * int(m.time_boot_ms)
         if base_us is None:
             continue
@@ -300,7 +301,7 @@ def _estimate_at(f: Flight, t_s: float) -> np.ndarray:
     base_us, last = None, None
     for rec in _tlog(f):
         m = rec.msg
-        if m.get_type() == "SCALED_PRESSURE" and base_us is None:
+        if m.get_type() == "ATTITUDE" and m.get_srcComponent() == 1 and base_us is None:
             base_us = rec.time_usec - 1000 * int(m.time_boot_ms)
         if base_us is None or (rec.time_usec - base_us) * 1e-6 > t_s:
             continue
