@@ -257,6 +257,10 @@ def scale_from_excitation(t_s: np.ndarray, vz_m_s: np.ndarray,
 
 
 # -- inputs from the logs -----------------------------------------------------------------
+#: stamps [us] at or beyond this are no time (the uint64 field's top half; year 294 000)
+STAMP_LIMIT_US = 2**63
+
+
 def _name(m: Any) -> str:
     return m.name.rstrip("\x00") if isinstance(m.name, str) else str(m.name)
 
@@ -274,13 +278,16 @@ def link_from_tlog(records: Any, sysid: int, compid: int,
     named: dict[str, list[tuple[float, float]]] = {"EKF_SCALE": [], "EKF_SVAR": []}
     for r in records:
         m = r.msg
-        if m.get_srcSystem() != sysid:
+        if m.get_srcSystem() != sysid or not 0 <= r.time_usec < STAMP_LIMIT_US:
             continue
         t = m.get_type()
         if t == "VISION_POSITION_ESTIMATE":
-            vis.append((r.time_usec, int(m.usec), int(m.reset_counter)))
+            if 0 <= int(m.usec) < STAMP_LIMIT_US:  # a larger uint64 stamp is no time
+                vis.append((r.time_usec, int(m.usec), int(m.reset_counter)))
         elif t == "ODOMETRY":
-            odo.append((r.time_usec, int(m.time_usec), int(getattr(m, "reset_counter", 0))))
+            if 0 <= int(m.time_usec) < STAMP_LIMIT_US:
+                odo.append((r.time_usec, int(m.time_usec),
+                            int(getattr(m, "reset_counter", 0))))
         elif t == "NAMED_VALUE_FLOAT":
             k = _name(m)
             if k in named:

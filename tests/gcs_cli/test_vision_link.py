@@ -132,6 +132,21 @@ def test_odometry_is_used_without_vision_position_estimates():
         float(np.median(d - TRANSIT_S)) * 1e3, abs=0.01)
 
 
+def test_a_stamp_beyond_int64_is_no_time_and_the_rest_are_measured():
+    # GIVEN the usual vision link and one more estimate stamped 2^64 - 1 us (a hostile or
+    #       corrupt uint64; the fuzz test found it escaping as an OverflowError)
+    data, caps, d, _ = vision_tlog()
+    b = fx.TlogBuilder()
+    b.add(30.0, M.MAVLink_vision_position_estimate_message(
+        2**64 - 1, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, [math.nan] * 21, 2), compid=197)
+    # WHEN it is analysed
+    doc = link_of(data + b.data()).as_dict()
+    # THEN that estimate is left out and the others give the injected delay
+    assert doc["count"] == len(caps)
+    assert doc["arrival"]["delay_ms"]["median"] == pytest.approx(
+        float(np.median(d - TRANSIT_S)) * 1e3, abs=0.01)
+
+
 def test_stamps_on_an_unknown_clock_give_the_jitter_but_no_delay():
     data, _, d, _ = vision_tlog("other")
     ar = link_of(data).as_dict()["arrival"]
