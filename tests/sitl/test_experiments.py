@@ -249,8 +249,15 @@ def test_a_runner_exception_is_a_failed_flight(tmp_path):
 
 
 def test_a_rerun_takes_the_finished_flights_and_flies_the_rest(tmp_path):
-    # GIVEN the two Table I flights, one flown, the other ended by a runner error
-    specs = ex.plan(tmp_path, seeds=1, groups=("table1",))
+    # GIVEN the two Table I flights (on copies of their scenario files: one is changed
+    #       below), one flown, the other ended by a runner error
+    from dataclasses import replace
+
+    specs = []
+    for s in ex.plan(tmp_path, seeds=1, groups=("table1",)):
+        copy = tmp_path / f"{s.run_id}.json"
+        copy.write_text(Path(s.scenario).read_text())
+        specs.append(replace(s, scenario=str(copy)))
     calls, killed = [], []
 
     def counting(spec, runs_dir):
