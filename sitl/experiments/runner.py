@@ -28,6 +28,8 @@ RUN_TIMEOUT_S = 900.0
 #: a finished flight's record in its run dir: the spec's hash and its result (a rerun into
 #: the same DIR takes it instead of flying again)
 DONE_MARKER = "experiments_done.json"
+#: a launcher's exit after SIGINT / SIGTERM (its own 128 + signal)
+STOPPED_EXIT_CODES = (130, 143)
 MAV_CMD_NAV_LAND = 21
 MAX_LOST_FRACTION = 0.1  # tracking lost longer than this share of the hover: not counted
 
@@ -146,6 +148,10 @@ def fly(spec: RunSpec, runs_dir: Path, timeout_s: float = RUN_TIMEOUT_S) -> RunR
     extra = run_extras(out, report) if report is not None else {}
     status, reason, notes = classify(rc, report, stderr, timed_out, timeout_s,
                                      extra.get("lost_in_hover_s"))
+    if not timed_out and rc is not None and (rc in STOPPED_EXIT_CODES or rc < 0):
+        # stopped by a signal (the experiments run's Ctrl-C or kill reaches its flights
+        # too): not the flight's result, so no marker is written for it (run_all)
+        extra = {**extra, "interrupted": True}
     if reason.startswith("VSLAM never initialised"):
         reason += _vslam_init_detail(out / "companion.log")
     return RunResult(spec, status, reason, wall, str(out), report, notes, extra)
@@ -297,8 +303,9 @@ def run_all(specs: Sequence[RunSpec], runs_dir: Path, jobs: int = 2,
     """Fly every spec, ``jobs`` at a time (longest first); results in ``specs`` order.
 
     ``resume``: a spec whose run dir holds its finished result (:func:`read_done`, written
-    by :func:`write_done` after each flight that ran; not after a runner error) is not
-    flown again; its result is taken from there and reported to ``progress`` at once."""
+    by :func:`write_done` after each flight that ran; not after a runner error, nor for a
+    flight a signal stopped) is not flown again; its result is taken from there and
+    reported to ``progress`` at once."""
     go: Runner = runner if runner is not None else fly
     order = sorted(range(len(specs)), key=lambda i: (specs[i].env != "outdoor",
                                                        specs[i].group != "fig10", i))
@@ -321,7 +328,8 @@ def run_all(specs: Sequence[RunSpec], runs_dir: Path, jobs: int = 2,
         except Exception as exc:  # noqa: BLE001 - one broken run must not end the others
             return i, RunResult(specs[i], "failed", f"runner error: {exc!r}", 0.0,
                                 str(runs_dir / specs[i].run_id))
-        write_done(runs_dir / specs[i].run_id, r)
+        if not r.extra.get("interrupted"):
+            write_done(runs_dir / specs[i].run_id, r)
         return i, r
 
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:

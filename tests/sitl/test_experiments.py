@@ -21,6 +21,7 @@ import pytest
 
 from sim.realism import resolve_world
 from sitl import experiments as ex
+from sitl.experiments.runner import DONE_MARKER
 from sitl.launcher import build_parser
 
 # The paper's Table I (RMS of the hover, Achtelik et al. 2011), the smoke flights' bounds
@@ -271,6 +272,14 @@ def test_a_rerun_takes_the_finished_flights_and_flies_the_rest(tmp_path):
 
     first = ex.run_all(specs, tmp_path / "runs", jobs=1, runner=counting, resume=True)
     assert sorted(r.status for r in first) == ["failed", "ok"]
+    # a flight a signal stopped (the run's own Ctrl-C) leaves no marker either
+    stopped = ex.RunResult(specs[0], "failed", "sitl run exit 130: stopped", 3.0,
+                           str(tmp_path / "runs" / specs[0].run_id),
+                           extra={"interrupted": True})
+    again = ex.run_all(specs[:1], tmp_path / "runs2", jobs=1,
+                       runner=lambda spec, d: stopped, resume=True)
+    assert again[0].status == "failed"
+    assert not (tmp_path / "runs2" / specs[0].run_id / DONE_MARKER).exists()
     # WHEN the same plan runs again into the same DIR
     calls.clear()
     again = ex.run_all(specs, tmp_path / "runs", jobs=1, runner=counting, resume=True)
