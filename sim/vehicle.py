@@ -312,8 +312,7 @@ class RealisticRotors:
         self._hubs = veh.hub_frd_m(af)
         self._tilted = any(a != NOMINAL_AXIS_FRD for a in self._axes)
         self._rng = rng
-        self._alpha_dt = -1.0
-        self._alpha: list[tuple[float, float]] = []
+        self._alpha_dt = -1.0  # the step the motors' factors below were made for
         self._noise = [0.0] * n
         self._noise_block = np.zeros((0, n))
         self._noise_row = 0
@@ -350,12 +349,13 @@ class RealisticRotors:
 
         self._rotor_step = rotor_step
 
-    def _alphas(self, dt_s: float) -> list[tuple[float, float]]:
-        if dt_s != self._alpha_dt:
-            self._alpha = [(1.0 - math.exp(-dt_s / u), 1.0 - math.exp(-dt_s / d))
-                           for u, d in zip(self._up, self._down, strict=True)]
-            self._alpha_dt = dt_s
-        return self._alpha
+    def _set_alphas(self, dt_s: float) -> None:
+        """The motors' first-order factors ``1 - exp(-dt / tau)`` (spin-up, spin-down) for
+        ``dt_s``, into the kernel's arrays (made again only when the step changes)."""
+        for i, (u, d) in enumerate(zip(self._up, self._down, strict=True)):
+            self._a_up[i] = 1.0 - math.exp(-dt_s / u)
+            self._a_down[i] = 1.0 - math.exp(-dt_s / d)
+        self._alpha_dt = dt_s
 
     def _step_noise(self, dt_s: float) -> list[float]:
         cfg = self.cfg
@@ -376,8 +376,7 @@ class RealisticRotors:
         relative to the air at the CG [m/s, body FRD], ``rates_frd_rad_s`` its rates."""
         cfg = self.cfg
         if dt_s != self._alpha_dt:
-            for i, (up, down) in enumerate(self._alphas(dt_s)):
-                self._a_up[i], self._a_down[i] = up, down
+            self._set_alphas(dt_s)
         wmax = self._wmax
         if self.battery is not None:
             wmax = wmax * (self.battery.voltage_v / self._v_full)
