@@ -36,7 +36,8 @@ from sim.camera import CameraFrame, CameraRenderer
 from sim.camera_effects import RealisticCamera
 from sim.plant import Truth
 from sim.realism import RealismProfile
-from sim.world import PoorRegion, WorldConfig, make_world
+from sim.world import PoorRegion, WorldConfig
+from sim.world_cache import load_or_make_world
 from vision.camera import CameraModel
 from wire.zenoh_keys import camera_frame_key, zenoh_config
 
@@ -114,7 +115,7 @@ class CameraPublisher:
                                     texture=ground.texture, texel_m=ground.photo_texel_m)
         else:
             world_cfg = WorldConfig(kind=world_kind, seed=seed, poor_regions=poor_regions)
-        world = make_world(world_cfg)
+        world = load_or_make_world(world_cfg)
         self.renderer = CameraRenderer(calib, world, seed=seed + 1)
         self.realistic: RealisticCamera | None = None
         self._rotor_speeds = rotor_speeds

@@ -173,15 +173,16 @@ class FleetCamera:
 
         from sim.camera import CameraFrame, CameraRenderer
         from sim.camera_publisher import FrameSchedule, frame_image
-        from sim.world import WorldConfig, make_world
+        from sim.world import WorldConfig
+        from sim.world_cache import load_or_make_world
         from vision.camera import CameraModel
         from wire.zenoh_keys import camera_frame_key, vehicle_camera_name, zenoh_config
 
         self._frame_cls = CameraFrame
         self._frame_image = frame_image
         calib = CameraModel.load(spec.camera_calib)
-        world = make_world(WorldConfig(kind=scenario.world, seed=spec.world_seed,
-                                       poor_regions=scenario.poor_regions))
+        world = load_or_make_world(WorldConfig(kind=scenario.world, seed=spec.world_seed,
+                                               poor_regions=scenario.poor_regions))
         period_us = int(round(1e6 / spec.camera_rate_hz))
         self.session = zenoh.open(zenoh_config(connect=list(spec.zenoh_connect)))
         self._cams: dict[int, tuple[Any, Any, Any]] = {}
