@@ -166,6 +166,30 @@ def test_table1_spec_is_the_experiments_table1(tmp_path):
             assert f.run_spec().argv(Path("o"))[3:] == r.argv(Path("o"))[3:]
 
 
+def _split_eq(argv: list[str]) -> list[str]:
+    return [p for a in argv for p in (a.split("=", 1) if a.startswith("--") else [a])]
+
+
+def test_real_hover_spec_extends_the_experiments_real_rows(tmp_path):
+    """The shipped ``real_hover`` spec flies seeds 1-20 of the realistic-world hovers, and
+    its seeds 1-10 are the flights `sitl experiments --only real` flies for this design
+    (same scenario file, seed and options)."""
+    sw = expand(load("real_hover"), tmp_path / "sw")
+    assert sorted({f.seed for f in sw}) == list(range(1, 21))
+    assert sorted({f.scenario_name for f in sw}) == ["indoor", "outdoor"]
+    ex = {(r.env, r.seed): r for r in plan(tmp_path / "ex", seeds=10, groups=["real"])
+          if r.group == "real_full"}
+    assert len(ex) == 20
+    for f in sw:
+        argv = _split_eq(f.run_spec().argv(Path("o")))
+        assert "ideal" not in argv and argv[argv.index("--realism") + 1] == "pelican_real"
+        r = ex.get((f.scenario_name, f.seed))
+        if r is None:
+            continue
+        assert f.run_spec().scenario == r.scenario
+        assert sorted(argv[3:]) == sorted(_split_eq(r.argv(Path("o")))[3:])
+
+
 # --------------------------------------------------------------------------- resuming
 class Recorder:
     """A fake flight function: records the flights it flew, each one ok (dry-run report),
