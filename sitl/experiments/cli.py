@@ -13,11 +13,18 @@ from pathlib import Path
 from typing import Any
 
 from sitl.experiments.aggregate import summarise
-from sitl.experiments.planning import GROUPS, REPO, _rel, plan
+from sitl.experiments.planning import ENVS, GROUPS, REPO, _rel, plan
 from sitl.experiments.plots import plot_fig6, plot_fig7, plot_fig10
 from sitl.experiments.reference import reference_step
 from sitl.experiments.render import results_json, results_markdown
-from sitl.experiments.runner import RUN_TIMEOUT_S, Runner, RunResult, fly, run_all
+from sitl.experiments.runner import (
+    RUN_TIMEOUT_S,
+    Runner,
+    RunResult,
+    default_jobs,
+    fly,
+    run_all,
+)
 
 
 def add_experiments_parser(sub: Any) -> None:
@@ -30,10 +37,16 @@ def add_experiments_parser(sub: Any) -> None:
                    help="seeds 1..N for Table I and the comparison rows (default 3)")
     e.add_argument("--quick", action="store_true",
                    help="smoke test: one seed, short hovers, the first disturbance only")
-    e.add_argument("--jobs", type=int, default=2,
-                   help="flights at a time (each takes about 1.5 cores; default 2)")
+    e.add_argument("--jobs", type=int, default=default_jobs(),
+                   help="flights at a time on this machine (a lockstep flight keeps about "
+                        "0.7 of a core busy; default: the cores + 1, at most one per GiB "
+                        f"of memory: {default_jobs()} here)")
     e.add_argument("--only", default=",".join(GROUPS),
                    help=f"comma-separated experiments to run (default all: {','.join(GROUPS)})")
+    e.add_argument("--env", default="indoor,outdoor",
+                   help="comma-separated environments of Table I and the comparison, realistic "
+                        "and ablation rows (default both: indoor,outdoor); the other "
+                        "experiments fly regardless")
     e.add_argument("--timeout", type=float, default=RUN_TIMEOUT_S,
                    help="stop a flight after this long [s]")
     e.add_argument("--fresh", action="store_true",
@@ -71,6 +84,13 @@ def run_experiments(args: argparse.Namespace, runner: Runner | None = None) -> i
         print(f"sitl: error: --only: unknown experiment {', '.join(bad) or '(none)'}; "
               f"choose from {', '.join(GROUPS)}", file=sys.stderr)
         return 2
+    envs = [v.strip() for v in str(getattr(args, "env", "indoor,outdoor")).split(",")
+            if v.strip()]
+    bad_env = [v for v in envs if v not in ENVS]
+    if bad_env or not envs:
+        print(f"sitl: error: --env: unknown environment {', '.join(bad_env) or '(none)'}; "
+              f"choose from {', '.join(ENVS)}", file=sys.stderr)
+        return 2
     if args.seeds < 1 or args.jobs < 1:
         print("sitl: error: --seeds and --jobs must be at least 1", file=sys.stderr)
         return 2
@@ -80,7 +100,9 @@ def run_experiments(args: argparse.Namespace, runner: Runner | None = None) -> i
     t0 = time.monotonic()
     load0 = os.getloadavg()[0]
     cpu0 = _children_cpu_s()
-    specs = plan(out, args.seeds, args.quick, groups)
+    # rows of an environment not asked for are left out (their tables say "not run")
+    specs = [sp for sp in plan(out, args.seeds, args.quick, groups)
+             if not sp.env or sp.env in envs]
     fig6 = reference_step() if "fig6" in groups else None
     print(f"sitl experiments: {len(specs)} flights, {args.jobs} at a time; runs in {runs_dir}",
           file=sys.stderr, flush=True)
@@ -100,10 +122,11 @@ def run_experiments(args: argparse.Namespace, runner: Runner | None = None) -> i
         "command": "sitl experiments --out " + _rel(out)
                    + ("" if args.seeds == 3 else f" --seeds {args.seeds}")
                    + (" --quick" if args.quick else "")
-                   + ("" if groups == list(GROUPS) else f" --only {','.join(groups)}"),
+                   + ("" if groups == list(GROUPS) else f" --only {','.join(groups)}")
+                   + ("" if sorted(envs) == sorted(ENVS) else f" --env {','.join(envs)}"),
         "commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M %Z"),
         "wall_s": wall, "jobs": args.jobs, "seeds": 1 if args.quick else args.seeds,
-        "quick": bool(args.quick), "groups": groups, "flights": len(specs),
+        "quick": bool(args.quick), "groups": groups, "envs": envs, "flights": len(specs),
         "flights_ok": sum(r.ok for r in results), "cpus": os.cpu_count(),
         # the machine is shared: its load says how much of the wall time was ours
         "load_average_1min": [load0, os.getloadavg()[0]],

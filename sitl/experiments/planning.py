@@ -36,6 +36,8 @@ FIG7_HEIGHTS_M = (1.0, 1.4, 2.0)
 FIG7_HOVER_S = 12.0  # the scale filter's story is told in the first seconds after the init
 FIG6_STEP_M = 6.0
 FIG6_ACC_MAX_MPS2 = 4.0
+#: the environments of Table I (and of the rows flown beside it)
+ENVS = ("indoor", "outdoor")
 GROUPS = ("table1", "fig6", "fig7", "fig10", "fusion_off", "ratio_scale", "real", "ablation")
 #: the realistic world of the ``real`` and ``ablation`` groups (issue 14)
 REAL_PROFILE = "pelican_real"

@@ -25,6 +25,33 @@ from sitl.experiments.planning import FIG7_SCALE_BAND, RunSpec
 from wire.vio import VS_QUAL_CODES
 
 RUN_TIMEOUT_S = 900.0
+#: resident memory of one camera flight's processes (sim ~540 MB with JSBSim and the world,
+#: companion ~180, launcher ~120, autopilot ~55; measured on the realistic world) [bytes],
+#: rounded up: the default lanes never ask for more memory than the machine has
+FLIGHT_MEMORY_BYTES = 1 << 30
+
+
+def default_jobs(cores: int | None = None, memory_bytes: int | None = None) -> int:
+    """Flights at a time by default: one more than the cores this process may use, at most
+    one per ``FLIGHT_MEMORY_BYTES`` of the machine's memory, at least 1. A lockstep flight's
+    processes take turns (the sim waits for the autopilot, the autopilot for the sim), so
+    one flight keeps about 0.7 of a core busy: on a 2-core machine 2 realistic-world hovers
+    at a time kept 1.45 cores busy (``ps``) and 3 left the cores 8.5 % idle (``/proc/stat``
+    over 15 s)."""
+    if cores is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            cores = os.cpu_count() or 1
+    if memory_bytes is None:
+        try:
+            memory_bytes = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            memory_bytes = 0
+    by_memory = memory_bytes // FLIGHT_MEMORY_BYTES if memory_bytes > 0 else cores + 1
+    return max(1, min(cores + 1, int(by_memory)))
+
+
 #: a finished flight's record in its run dir: the spec's hash and its result (a rerun into
 #: the same DIR takes it instead of flying again)
 DONE_MARKER = "experiments_done.json"

@@ -300,6 +300,37 @@ def test_a_rerun_takes_the_finished_flights_and_flies_the_rest(tmp_path):
     assert sorted(calls) == sorted(s.run_id for s in specs)
 
 
+def test_env_flies_one_environments_rows_and_names_the_other_not_run(tmp_path):
+    """GIVEN --env indoor WHEN the experiments run THEN no outdoor flight flies, the
+    outdoor rows read "not run", and the command recorded says --env indoor."""
+    flown: list[str] = []
+
+    def runner(spec, runs_dir):
+        flown.append(spec.run_id)
+        return fake_runner(spec, runs_dir)
+
+    args = argparse.Namespace(out=str(tmp_path), seeds=2, quick=False, jobs=2,
+                              only="table1,real,fig7", timeout=10.0, env="indoor")
+    assert ex.run_experiments(args, runner=runner) == 0
+    assert flown and not [f for f in flown if "outdoor" in f]
+    assert {f for f in flown if f.startswith("table1-")} == {"table1-indoor-s1",
+                                                             "table1-indoor-s2"}
+    assert any(f.startswith("fig7-") for f in flown)  # not an environment's row: flies
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["meta"]["envs"] == ["indoor"] and "--env indoor" in res["meta"]["command"]
+    assert "| outdoor x/y | 0.44 | not run |" in (tmp_path / "results.md").read_text()
+
+
+@pytest.mark.parametrize("env", ["attic", ","])
+def test_unknown_env_is_a_usage_error(tmp_path, env, capsys):
+    args = argparse.Namespace(out=str(tmp_path), seeds=1, quick=False, jobs=1,
+                              only="table1", timeout=10.0, env=env)
+    assert ex.run_experiments(args, runner=fake_runner) == 2
+    err = capsys.readouterr().err
+    assert "--env: unknown environment" in err and "choose from indoor, outdoor" in err
+    assert not (tmp_path / "results.md").exists()
+
+
 def test_unknown_experiment_is_a_usage_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "sitl.launcher", "experiments", "--out",
                         str(tmp_path), "--only", "table9"], capture_output=True, text=True,

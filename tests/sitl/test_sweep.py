@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import threading
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from sitl.experiments import RunResult, plan
+from sitl.experiments.runner import default_jobs
 from sitl.launcher import build_parser
 from sitl.sweep import (
     LocalExecutor,
@@ -384,5 +386,22 @@ def test_dry_run_through_the_launcher(tmp_path):
 
 def test_args_namespace_defaults():
     a = parse(["sweep", "table1", "--out", "x"])
-    assert isinstance(a, argparse.Namespace) and a.jobs == 2 and a.ray is None
+    assert isinstance(a, argparse.Namespace) and a.jobs == default_jobs() and a.ray is None
+    assert build_parser().parse_args(["experiments", "--out", "x"]).jobs == default_jobs()
     assert a.cpus_per_flight == 1.5 and not a.quick and a.seeds is None
+
+
+@pytest.mark.parametrize(("cores", "memory_gib", "jobs"), [
+    (2, 24, 3),     # this machine: one lane more than the cores
+    (1, 4, 2),
+    (8, 64, 9),
+    (64, 16, 16),   # memory-bound: one flight per GiB
+    (4, 0.5, 1),    # never fewer than one
+    (4, 0, 5),      # memory unknown: the cores decide
+])
+def test_default_jobs_is_cores_plus_one_within_memory(cores, memory_gib, jobs):
+    assert default_jobs(cores, int(memory_gib * 2**30)) == jobs
+
+
+def test_default_jobs_reads_this_machine():
+    assert 1 <= default_jobs() <= (os.cpu_count() or 1) + 1
