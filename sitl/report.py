@@ -414,6 +414,10 @@ class FlightReport:
     stop_reason: str
     tlog: str
     mavlink_hil_parse_errors: int
+    #: x, y, z, xy [m] about the mean over the hover instead of the command: the paper's
+    #: outdoor Table I figure ("we computed the mean of the hovering phases and computed the
+    #: error relative to this mean"); empty in a report written before it
+    hover_rms_about_mean_m: dict[str, float] = field(default_factory=dict)
     camera: CameraReport | None = None
     vslam_reset: ResetReport | None = None
     extra: dict[str, Any] = field(default_factory=dict)
@@ -427,6 +431,7 @@ class FlightReport:
             "real_time_factor": self.real_time_factor,
             "hover_phase_s": list(self.hover_phase_s), "hover_samples": self.hover_samples,
             "hover_rms_m": dict(self.hover_rms_m),
+            "hover_rms_about_mean_m": dict(self.hover_rms_about_mean_m),
             "disturbances": [d.to_dict() for d in self.disturbances],
             "crashed": self.crashed, "crash_reason": self.crash_reason,
             "stop_reason": self.stop_reason, "tlog": self.tlog,
@@ -452,6 +457,8 @@ class FlightReport:
             real_time_factor=_f(d["real_time_factor"]), hover_phase_s=(_f(a), _f(b)),
             hover_samples=int(d["hover_samples"]),
             hover_rms_m={k: _f(v) for k, v in d["hover_rms_m"].items()},
+            hover_rms_about_mean_m={k: _f(v) for k, v in
+                                    (d.get("hover_rms_about_mean_m") or {}).items()},
             disturbances=tuple(DisturbanceReport.from_dict(x) for x in d["disturbances"]),
             crashed=bool(d["crashed"]), crash_reason=str(d["crash_reason"]),
             stop_reason=str(d["stop_reason"]), tlog=str(d["tlog"]),
@@ -503,6 +510,9 @@ def compute_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_
         # in it before comparing with the commands.
         pos = pos - np.asarray(cam.frame_offset_m)
     err = pos - cmd
+    # the offset a hover holds from its command, which the paper's outdoor figure leaves out
+    mean_err = (np.nanmean(err[hm], axis=0) if hm.any() and np.isfinite(err[hm]).any()
+                else np.full(3, np.nan))
     sim_wall = float(z["wall_s"]) if "wall_s" in z else wall_time_s
     sim_time = float(t[-1]) if t.size else 0.0
     bad, why = crashed(t, q, on_ground, sc, sc.land_at_s)
@@ -512,6 +522,7 @@ def compute_report(sc: Scenario, truth_npz: Path, tlog: Path, vision: str, wall_
         real_time_factor=sim_time / sim_wall if sim_wall > 0 else float("nan"),
         hover_phase_s=(sc.hover_start_s, sc.land_at_s), hover_samples=int(hm.sum()),
         hover_rms_m=hover_rms_m(err, hm), disturbances=tuple(disturbance_metrics(t, err, sc)),
+        hover_rms_about_mean_m=hover_rms_m(err - mean_err, hm),
         crashed=bad, crash_reason=why,
         stop_reason=str(z["stop_reason"]) if "stop_reason" in z else "",
         tlog=str(tlog),

@@ -27,8 +27,8 @@ def stats(values: Iterable[float]) -> dict[str, float]:
             "min": float(v.min()), "max": float(v.max()), "n": int(v.size)}
 
 
-def _rms(r: RunResult, axis: str) -> float:
-    h = (r.report or {}).get("hover_rms_m") or {}
+def _rms(r: RunResult, axis: str, key: str = "hover_rms_m") -> float:
+    h = (r.report or {}).get(key) or {}
     return float(h.get(axis, math.nan))
 
 
@@ -90,6 +90,10 @@ def hover_rows(results: Sequence[RunResult], group: str) -> dict[str, dict[str, 
             "scale_error_pct": stats(_scale_err(r) for r in ok),
             "scale_rms_error_pct": stats(_scale_rms(r) for r in ok),
             "xy_distribution": distribution(_rms(r, "xy") for r in ok),
+            # about the hover's mean: the paper's outdoor figure (a report from before it:
+            # no values)
+            "about_mean": {a: distribution(_rms(r, a, "hover_rms_about_mean_m") for r in ok)
+                           for a in ("xy", "z")},
             "scale_distribution": scale_distribution(ok, len(rs)),
             "landing_timed_out": sum(any(n.startswith("did not land") for n in r.notes)
                                      for r in ok),

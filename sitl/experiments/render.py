@@ -270,10 +270,15 @@ def _real_world(summary: dict[str, Any], results: Sequence[RunResult], runs_dir:
               "(`--preset paper`: eq. 16 without integral, the firmware's observer gains, the "
               "4-state scale EKF), on the same seeds. The goal for the paper preset: within a "
               "factor 2 of the paper's figures; for the full system: x/y at most half the "
-              "paper preset's.", "",
+              "paper preset's. RMS against the command, as the paper's indoor figures; the "
+              "last column about the hover's mean instead, as the paper computed its outdoor "
+              "ones (\"we computed the mean of the hovering phases and computed the error "
+              "relative to this mean\"): a steady offset from the command counts in the "
+              "first and not in the second.", "",
               "| Type | paper RMS [m] | paper preset: median / worst [m] (ratio to the paper) "
               "| full system: median / worst [m] | full / paper preset | counted (preset, "
-              "full) |", "|---|---|---|---|---|---|"]
+              "full) | about the hover mean: preset / full median [m] (preset / paper) |",
+              "|---|---|---|---|---|---|---|"]
         for env in ("indoor", "outdoor"):
             for ax, name in (("xy", "x/y"), ("z", "z")):
                 p_row, f_row = pap.get(env), full.get(env)
@@ -285,11 +290,15 @@ def _real_world(summary: dict[str, Any], results: Sequence[RunResult], runs_dir:
                 pw = _worst(results, "real_paper", env, ax)
                 fw = _worst(results, "real_full", env, ax)
                 ratio_paper = pm / paper[env][ax] if paper[env][ax] else math.nan
+                pa = _median(results, "real_paper", env, ax, ABOUT_MEAN)
+                fa = _median(results, "real_full", env, ax, ABOUT_MEAN)
                 L.append(f"| {env} {name} | {paper[env][ax]} | {_f(pm, 4)} / {_f(pw, 4)} "
                          f"({_f(ratio_paper, 2)}x) | {_f(fm, 4)} / {_f(fw, 4)} | "
                          f"{_f(fm / pm if pm else math.nan, 2)} | "
                          f"{(p_row or {}).get('ok', 0)} of {(p_row or {}).get('runs', 0)}, "
-                         f"{(f_row or {}).get('ok', 0)} of {(f_row or {}).get('runs', 0)} |")
+                         f"{(f_row or {}).get('ok', 0)} of {(f_row or {}).get('runs', 0)} | "
+                         f"{_f(pa, 4)} / {_f(fa, 4)} "
+                         f"({_f(pa / paper[env][ax] if paper[env][ax] else math.nan, 2)}x) |")
         L.append("")
         for tag, rows in (("paper preset", pap), ("full system", full)):
             for env, row in rows.items():
@@ -323,14 +332,21 @@ def _real_world(summary: dict[str, Any], results: Sequence[RunResult], runs_dir:
     return L
 
 
-def _hover_values(results: Sequence[RunResult], group: str, env: str, axis: str
-                  ) -> list[float]:
-    return [_rms(r, axis) for r in results
+#: the report's hover RMS about the hover's mean (the paper's outdoor figure)
+ABOUT_MEAN = "hover_rms_about_mean_m"
+
+
+def _hover_values(results: Sequence[RunResult], group: str, env: str, axis: str,
+                  key: str = "hover_rms_m") -> list[float]:
+    """The counted flights' hover RMS [m] on ``axis`` from the report's ``key`` (a report
+    without it gives NaN, which the median and worst leave out)."""
+    return [float(((r.report or {}).get(key) or {}).get(axis, math.nan)) for r in results
             if r.spec.group == group and r.spec.env == env and r.ok]
 
 
-def _median(results: Sequence[RunResult], group: str, env: str, axis: str) -> float:
-    v = _hover_values(results, group, env, axis)
+def _median(results: Sequence[RunResult], group: str, env: str, axis: str,
+            key: str = "hover_rms_m") -> float:
+    v = [x for x in _hover_values(results, group, env, axis, key) if math.isfinite(x)]
     return float(np.median(v)) if v else math.nan
 
 

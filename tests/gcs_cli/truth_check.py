@@ -48,14 +48,18 @@ def expected_registration_m(run: Path, a_s: float, b_s: float) -> np.ndarray:
 
 
 def expected_hover_rms_m(run: Path, a_s: float, b_s: float,
-                         registration_m: np.ndarray | None = None) -> dict[str, float]:
+                         registration_m: np.ndarray | None = None,
+                         about_mean: bool = False) -> dict[str, float]:
     """RMS over the truth samples in [a, b) of (truth - registration) minus the command held
-    since its last sample: x, y, z and xy [m]."""
+    since its last sample: x, y, z and xy [m]; ``about_mean``: of that error less its mean
+    over the samples (the paper's outdoor figure)."""
     tt, pt = _truth(run)
     ts, ps = _tlog(run, "POSITION_TARGET_LOCAL_NED")
     k = np.searchsorted(ts, tt, side="right") - 1
     m = (tt >= a_s) & (tt < b_s) & (k >= 0)
     e = pt[m] - (0.0 if registration_m is None else registration_m) - ps[k[m]]
+    if about_mean:
+        e = e - e.mean(axis=0)
     r = np.sqrt(np.mean(e ** 2, axis=0))
     return {"x": float(r[0]), "y": float(r[1]), "z": float(r[2]),
             "xy": float(np.sqrt(np.mean(e[:, :2] ** 2)))}

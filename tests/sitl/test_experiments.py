@@ -189,6 +189,8 @@ def fake_runner(spec, runs_dir):
     k *= 10.0 if spec.env == "outdoor" else 1.0
     rep["hover_rms_m"] = {a: v * k * (1 + 0.01 * spec.seed)
                           for a, v in REPORT_OK["hover_rms_m"].items()}
+    # a steady offset of 0.8 of the RMS: about the hover's mean 0.6 of it is left
+    rep["hover_rms_about_mean_m"] = {a: 0.6 * v for a, v in rep["hover_rms_m"].items()}
     if spec.group == "fig10":
         rep["disturbances"] = [{"t_s": 6.0, "type": "impulse", "axis": "z", "force_n": 15.0,
                                 "duration_s": 0.15, "peak_deviation_m": 0.12,
@@ -225,6 +227,10 @@ def test_results_written_from_fake_reports(tmp_path):
     assert real["paper"]["indoor"]["xy"]["mean"] == pytest.approx(
         2.5 * real["full"]["indoor"]["xy"]["mean"])
     assert "| indoor x/y | 0.069 | 0.0816 / 0.0824 (1.18x) | 0.0326 / 0.0330 | 0.40 |" in md
+    # about the hover's mean (the paper's outdoor figure), beside the preset's ratio to it
+    assert "| outdoor x/y | 0.44 | 0.8160 / 0.8240 (1.85x) | 0.3264 / 0.3296 | 0.40 | " \
+        "3 of 3, 3 of 3 | 0.4896 / 0.1958 (1.11x) |" in md
+    assert real["paper"]["outdoor"]["about_mean"]["xy"]["median"] == pytest.approx(0.4896)
     # ablation: imu alone adds (2.5 - 1) / (4 - 1) = 0.5 of the realistic world's variance
     assert res["ablation"]["imu"]["indoor"]["share"]["xy"] == pytest.approx(0.5, rel=1e-6)
     assert res["ablation"]["baro"]["indoor"]["share"]["xy"] == pytest.approx(0.0, abs=1e-9)

@@ -67,6 +67,7 @@ def test_report_json_round_trips_through_the_typed_report(camera_run):
     fr = FlightReport.from_json(text)
     assert fr.camera is not None and fr.vision == "camera"
     assert fr.hover_rms_m == rep["hover_rms_m"]
+    assert fr.hover_rms_about_mean_m == rep["hover_rms_about_mean_m"]
     assert fr.camera.frame_offset_m == tuple(rep["frame_offset_m"])
     assert "commands" in fr.extra  # added by the launcher, kept
     assert fr.to_json() == text
@@ -82,6 +83,7 @@ def test_a_report_written_before_the_bias_convergence_figures_still_loads(camera
         del old["pressure_bias"][key]
     for key in ("height_slope", "height_offset_m", "error_pct_vs_slope"):
         del old["scale"][key]
+    del old["hover_rms_about_mean_m"]
     # WHEN it is read into the typed report
     cam = FlightReport.from_dict(old).camera
     # THEN the figures it has are kept and the missing ones are NaN (not set)
@@ -90,6 +92,7 @@ def test_a_report_written_before_the_bias_convergence_figures_still_loads(camera
     assert np.isnan(cam.pressure_bias.converged_after_s)
     assert np.isnan(cam.pressure_bias.error_m_2s_after_init)
     assert np.isnan(cam.scale.height_slope)
+    assert FlightReport.from_dict(old).hover_rms_about_mean_m == {}
 
 
 def test_report_figures_are_the_ones_recomputed_from_the_records(camera_run):
@@ -100,6 +103,13 @@ def test_report_figures_are_the_ones_recomputed_from_the_records(camera_run):
     want = expected_hover_rms_m(out, a, b, reg)
     for axis in ("x", "y", "z", "xy"):
         assert rep["hover_rms_m"][axis] == pytest.approx(want[axis], abs=RMS_TOL_M)
+    # about the hover's mean (the paper's outdoor figure): the same error less its mean,
+    # never above the RMS about the command (no point has a smaller RMS than the mean)
+    about = expected_hover_rms_m(out, a, b, reg, about_mean=True)
+    for axis in ("x", "y", "z", "xy"):
+        assert rep["hover_rms_about_mean_m"][axis] == pytest.approx(about[axis],
+                                                                    abs=RMS_TOL_M)
+        assert rep["hover_rms_about_mean_m"][axis] <= rep["hover_rms_m"][axis] + 1e-12
     # the registration matters at this size: without it z is off by centimetres
     assert abs(expected_hover_rms_m(out, a, b)["z"] - want["z"]) > 0.01
     assert rep["scale"]["error_pct"] == pytest.approx(expected_scale_error_pct(out, a, b),
