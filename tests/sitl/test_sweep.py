@@ -192,6 +192,27 @@ def test_real_hover_spec_extends_the_experiments_real_rows(tmp_path):
         assert sorted(argv[3:]) == sorted(_split_eq(r.argv(Path("o")))[3:])
 
 
+def test_preset_ablation_spec_flies_the_experiments_ablation_rows_with_the_preset(tmp_path):
+    """The shipped ``preset_ablation`` spec: each realism group alone, flown by the paper
+    preset, seeds 1-5 indoors: the experiments' ablation flights of those seeds with
+    ``--preset paper`` added, and nothing else different."""
+    sw = expand(load("preset_ablation"), tmp_path / "sw")
+    assert len(sw) == 25 and sorted({f.seed for f in sw}) == [1, 2, 3, 4, 5]
+    ex = {(r.group, r.seed): r for r in plan(tmp_path / "ex", seeds=5, groups=["ablation"])
+          if r.env == "indoor"}
+    seen = set()
+    for f in sw:
+        argv = _split_eq(f.run_spec().argv(Path("o")))
+        assert argv[argv.index("--preset") + 1] == "paper"
+        group = argv[argv.index("--realism-only") + 1]
+        seen.add(group)
+        r = ex[(f"ablation_{group}", f.seed)]
+        assert f.run_spec().scenario == r.scenario
+        want = _split_eq(r.argv(Path("o")))[3:] + ["--preset", "paper"]
+        assert sorted(argv[3:]) == sorted(want)
+    assert seen == {"imu", "baro", "mag", "camera", "vehicle"}
+
+
 # --------------------------------------------------------------------------- resuming
 class Recorder:
     """A fake flight function: records the flights it flew, each one ok (dry-run report),
