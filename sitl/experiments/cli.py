@@ -18,6 +18,7 @@ from sitl.experiments.plots import plot_fig6, plot_fig7, plot_fig10
 from sitl.experiments.reference import reference_step
 from sitl.experiments.render import results_json, results_markdown
 from sitl.experiments.runner import (
+    JOBS_HELP,
     RUN_TIMEOUT_S,
     Runner,
     RunResult,
@@ -37,10 +38,7 @@ def add_experiments_parser(sub: Any) -> None:
                    help="seeds 1..N for Table I and the comparison rows (default 3)")
     e.add_argument("--quick", action="store_true",
                    help="smoke test: one seed, short hovers, the first disturbance only")
-    e.add_argument("--jobs", type=int, default=default_jobs(),
-                   help="flights at a time on this machine (a lockstep flight keeps about "
-                        "0.7 of a core busy; default: the cores + 1, at most one per GiB "
-                        f"of memory: {default_jobs()} here)")
+    e.add_argument("--jobs", type=int, default=default_jobs(), help=JOBS_HELP)
     e.add_argument("--only", default=",".join(GROUPS),
                    help=f"comma-separated experiments to run (default all: {','.join(GROUPS)})")
     e.add_argument("--env", default="indoor,outdoor",

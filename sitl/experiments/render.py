@@ -340,7 +340,7 @@ def _hover_values(results: Sequence[RunResult], group: str, env: str, axis: str,
                   key: str = "hover_rms_m") -> list[float]:
     """The counted flights' hover RMS [m] on ``axis`` from the report's ``key`` (a report
     without it gives NaN, which the median and worst leave out)."""
-    return [float(((r.report or {}).get(key) or {}).get(axis, math.nan)) for r in results
+    return [_rms(r, axis, key) for r in results
             if r.spec.group == group and r.spec.env == env and r.ok]
 
 

@@ -52,6 +52,12 @@ def default_jobs(cores: int | None = None, memory_bytes: int | None = None) -> i
     return max(1, min(cores + 1, int(by_memory)))
 
 
+#: ``--jobs`` help of the commands that fly flights side by side
+JOBS_HELP = ("flights at a time on this machine (a lockstep flight keeps about 0.7 of a core "
+             "busy; default: the cores + 1, at most one per GiB of memory: "
+             f"{default_jobs()} here)")
+
+
 #: a finished flight's record in its run dir: the spec's hash and its result (a rerun into
 #: the same DIR takes it instead of flying again)
 DONE_MARKER = "experiments_done.json"

@@ -17,7 +17,7 @@ from typing import Any
 
 from sitl.experiments.cli import _commit
 from sitl.experiments.planning import _rel
-from sitl.experiments.runner import RUN_TIMEOUT_S, default_jobs
+from sitl.experiments.runner import JOBS_HELP, RUN_TIMEOUT_S, default_jobs
 from sitl.sweep.results import results_json, results_markdown
 from sitl.sweep.runner import (
     CPUS_PER_FLIGHT,
@@ -43,10 +43,7 @@ def add_sweep_parser(sub: Any) -> None:
                    "name of a shipped one (table1)")
     s.add_argument("--out", required=True, help="output directory (results.md, results.json, "
                    "runs/<flight>/); a rerun into it skips the finished flights")
-    s.add_argument("--jobs", type=int, default=default_jobs(),
-                   help="flights at a time on this machine (a lockstep flight keeps about "
-                        "0.7 of a core busy; default: the cores + 1, at most one per GiB "
-                        f"of memory: {default_jobs()} here)")
+    s.add_argument("--jobs", type=int, default=default_jobs(), help=JOBS_HELP)
     s.add_argument("--ray", default=None, metavar="auto|local|ADDRESS",
                    help="fly on Ray instead (pip install 'monoflight[cluster]'): auto = the "
                         "running cluster, local = a new one-machine cluster, or its address")

@@ -126,16 +126,20 @@ def test_bad_limit_does_not_stop_the_flight(tmp_path: Path) -> None:
     _same(load_or_make_world(cfg, env), make_world(cfg))
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
-def test_unwritable_directory_falls_back_to_generating(tmp_path: Path) -> None:
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        cfg = WorldConfig(kind="indoor", seed=1, **SMALL)
-        _same(load_or_make_world(cfg, {"MONOFLIGHT_CACHE_DIR": str(ro)}), make_world(cfg))
-    finally:
-        ro.chmod(0o700)
+def test_unwritable_directory_falls_back_to_generating(tmp_path: Path, monkeypatch) -> None:
+    # GIVEN a cache directory the flight may not write into (refused as the kernel refuses
+    # a read-only directory: for every user, root included)
+    from sim import world_cache
+
+    def refuse(src: object, dst: object) -> None:
+        raise PermissionError(13, "Permission denied", str(dst))
+
+    monkeypatch.setattr(world_cache.os, "replace", refuse)
+    cfg = WorldConfig(kind="indoor", seed=1, **SMALL)
+    # WHEN the world is loaded THEN it is generated, the same arrays, and nothing is kept
+    _same(load_or_make_world(cfg, {"MONOFLIGHT_CACHE_DIR": str(tmp_path / "c")}),
+          make_world(cfg))
+    assert not list((tmp_path / "c").rglob("*.npz"))
 
 
 def test_store_failure_falls_back_to_generating(tmp_path: Path) -> None:
