@@ -178,10 +178,16 @@ class ScaleEkfParams:
 
     accel_noise_mps2_per_sqrthz: white noise density of the input a_z [m/s^2/sqrt(Hz)]
         (5x the MPU-6000's 0.0039 for vibration and attitude error).
-    bias_random_walk_m_per_sqrts: pressure-bias random walk [m/sqrt(s)].
+    bias_random_walk_m_per_sqrts: pressure-bias random walk [m/sqrt(s)]: the airframe's
+        MS5611 drift, 0.15 Pa/sqrt(s), over 11.5 Pa/m (the air's rho g at the scenarios'
+        488 m, rho 1.17 kg/m^3; 12.0 Pa/m at sea level gives 0.0125).
     log_scale_random_walk_per_sqrts: random walk of ln(lambda) [1/sqrt(s)] (relative drift
         of the VSLAM scale, fraction of lambda per sqrt(s)).
-    pressure_noise_m: white noise of one pressure-height reading [m].
+    pressure_noise_m: white noise of one pressure-height reading [m]: the MS5611's
+        1.2 Pa RMS at its highest resolution (datasheet, OSR 4096) over the same 11.5 Pa/m.
+        These two were 0.15 m and 0.02 m/sqrt(s), 1.5x and 1.5x the part's figures, until
+        the realistic world's outdoor hovers showed the cost (README, the scale and the
+        pressure bias over 20 seeds).
     vision_noise_map: white noise of one VSLAM height [map units].
     init_climb_std_mps: std of v_z at the first initialisation [m/s].
     init_scale_rel_std_min: floor of sigma_lambda / lambda at initialisation [-].
@@ -217,9 +223,9 @@ class ScaleEkfParams:
     """
 
     accel_noise_mps2_per_sqrthz: float = 0.02
-    bias_random_walk_m_per_sqrts: float = 0.02
+    bias_random_walk_m_per_sqrts: float = 0.013
     log_scale_random_walk_per_sqrts: float = 1e-3
-    pressure_noise_m: float = 0.15
+    pressure_noise_m: float = 0.104
     vision_noise_map: float = 0.01
     init_climb_std_mps: float = 0.2
     init_scale_rel_std_min: float = 0.05

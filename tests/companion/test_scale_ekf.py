@@ -636,27 +636,37 @@ def test_resets_and_initialisations_at_one_instant_apply_in_call_order(calls, in
     assert ekf.state().initialised is initialised
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_hover_noise_does_not_drift_the_scale(seed):
+def test_hover_noise_does_not_drift_the_scale():
     # GIVEN a filter initialised on the true scale, then 30 s of hover: MPU-6000-like
-    # accelerometer noise at 100 Hz, 10 cm pressure noise at 50 Hz, 1 mm map height at 10 Hz
-    rng = np.random.default_rng(seed)
-    ekf = ScaleEkf(ScaleEkfParams(accel_noise_mps2_per_sqrthz=0.01, vision_noise_map=0.003))
+    # accelerometer noise at 100 Hz, 10 cm pressure noise at 50 Hz, 1 mm map height at 10 Hz,
+    # over 12 seeds (the scale's wander in a hover is a distribution, not one number)
     lam, h, b = 0.64, 1.5, 488.0
-    ekf.predict(0, 0.0)
-    assert ekf.initialise(0, lam * h, b + h, b).accepted
-    for k in range(1, 3001):
-        t = k * 10_000
-        ekf.predict(t, float(rng.normal(0, 0.039)))
-        if k % 2 == 0:
-            ekf.update_pressure(t, b + h + float(rng.normal(0, 0.1)))
-        if k % 10 == 0:
-            ekf.update_vision(t, lam * h + float(rng.normal(0, 0.001)))
-    # THEN the unobservable scale stays where the motion left it (the noise does not drag
-    # it along the hover's unobservable direction) and the bias is still estimated
-    st = ekf.state()
-    assert st.scale == pytest.approx(lam, rel=0.015)
-    assert st.bias_m == pytest.approx(b, abs=0.05)
+    errors, stds, biases = [], [], []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        ekf = ScaleEkf(ScaleEkfParams(accel_noise_mps2_per_sqrthz=0.01, vision_noise_map=0.003))
+        ekf.predict(0, 0.0)
+        assert ekf.initialise(0, lam * h, b + h, b).accepted
+        for k in range(1, 3001):
+            t = k * 10_000
+            ekf.predict(t, float(rng.normal(0, 0.039)))
+            if k % 2 == 0:
+                ekf.update_pressure(t, b + h + float(rng.normal(0, 0.1)))
+            if k % 10 == 0:
+                ekf.update_vision(t, lam * h + float(rng.normal(0, 0.001)))
+        st = ekf.state()
+        errors.append(st.scale / lam - 1.0)
+        stds.append(math.sqrt(st.scale_var) / st.scale)
+        biases.append(st.bias_m - b)
+    e = np.abs(np.array(errors))
+    # THEN the unobservable scale stays near where the motion left it: the noise does not
+    # drag it along the hover's unobservable direction (the [p_z, v_z, ln lambda, b] form
+    # drifted 4-28 %), every error is inside the filter's own sigma, and the bias is still
+    # estimated
+    assert float(np.sqrt(np.mean(e ** 2))) < 0.02
+    assert float(e.max()) < 0.035
+    assert all(err < sd for err, sd in zip(e, stds, strict=True))
+    assert max(abs(x) for x in biases) < 0.05
 
 
 # -- per-measurement vision noise ------------------------------------------------------------
