@@ -52,9 +52,9 @@ def control_mode(armed: bool, controller_active: bool, xy_free: bool, xy_ok: boo
     """The control mode from the commander's state: ``xy_free`` (the mode leaves x/y
     free), ``xy_ok`` (an x/y estimate to fly on), an OFFBOARD ``acceleration`` or
     ``attitude`` target in force."""
-    return ControlMode(active=armed and controller_active,
-                       xy_controlled=not (xy_free or not xy_ok),
-                       acceleration=acceleration, attitude=attitude)
+    # one of 16 immutable values, made once (a frozen dataclass's __init__ at 1 kHz costs)
+    return _MODES[(bool(armed and controller_active), not (xy_free or not xy_ok),
+                   bool(acceleration), bool(attitude))]
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,6 +74,11 @@ class ControlResets:
 
 
 NONE = ControlResets()
+_MODES = {(a, xy, acc, att): ControlMode(a, xy, acc, att)
+          for a in (False, True) for xy in (False, True)
+          for acc in (False, True) for att in (False, True)}
+_RESETS = {(st, hx, fo): ControlResets(st, hx, fo)
+           for st in (False, True) for hx in (False, True) for fo in (False, True)}
 
 
 class ResetPolicy:
@@ -89,5 +94,4 @@ class ResetPolicy:
         self.was_active = mode.active
         if not mode.active:
             return NONE
-        return ControlResets(start=start, hold_xy=not mode.xy_controlled,
-                             follow=not mode.reference_flown)
+        return _RESETS[(start, not mode.xy_controlled, not mode.reference_flown)]

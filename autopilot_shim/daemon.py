@@ -690,7 +690,10 @@ class ShimDaemon:
         if self.ticks % 10 == 0:
             self.telemetry.battery.update(0.01, self.core.motors, self.core.commander.armed)
         for ln in self.links:
-            for mid in ln.streams.due(t):
+            streams = ln.streams
+            if t < streams.next_due_usec:  # nothing due on this link (most ticks)
+                continue
+            for mid in streams.due(t):
                 msg = self.build(mid, ln)
                 if msg is not None:
                     self.send(msg, ln)
@@ -713,7 +716,8 @@ class ShimDaemon:
             self.hil.setblocking(True)
             self.hil.sendall(pkt[sent:])
             self.hil.setblocking(False)
-        self._log(pkt)
+        if self.tlog is not None:
+            self.tlog.write(self.time_usec, pkt)
 
     # -- main loop --------------------------------------------------------------------
     def _on_sensor(self, m: mavlink.MAVLink_message) -> None:
@@ -764,7 +768,9 @@ class ShimDaemon:
         if self.ticks % 100 == 0:
             self._security_texts()
         self._telemetry()
-        self.flush()
+        for ln in self.links:  # self.flush(), inline: nothing queued on most ticks
+            if ln.outbox:
+                ln.flush()
         self.busy_s += time.perf_counter() - t0
 
     def run(self) -> None:
@@ -778,6 +784,7 @@ class ShimDaemon:
         spins = 0
         waitset = [hil] + [ln.sock for ln in self.links]
         sensor = self._sensor_codec
+        tlog = self.tlog
         while True:
             try:
                 data = hil.recv(65536)
@@ -819,7 +826,8 @@ class ShimDaemon:
                 # the parser would give, without building its message)
                 frame = data[:n]
                 self._on_sample(*sensor.values(frame))
-                self._log(frame)
+                if tlog is not None:
+                    tlog.write(self.time_usec, frame)
                 data = data[n:]
                 if not data:
                     continue

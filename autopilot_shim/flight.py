@@ -261,24 +261,34 @@ class FlightCore:
         with the height from the baro observer (plus the vision offset carried over) when
         there is no fresh vision height. With OBS_FUSION = 0 and fresh vision: the last
         position input held and the finite difference of the last two (no IMU)."""
-        if not self._fusion and self._raw is not None and self.vision_ok:
+        return self._estimate(self.vision_ok)
+
+    def _estimate(self, vision_ok: bool) -> tuple[Vec3, Vec3]:
+        """:meth:`estimate` with :attr:`vision_ok` already known (the tick reads it once)."""
+        if not self._fusion and self._raw is not None and vision_ok:
             return self._raw[1], self._raw[2]
         obs, h = self.obs, self.hgt
         p, v = obs.pos_ned_m, obs.vel_ned_mps
-        if self.vision_ok or not h.valid:
+        if vision_ok or not h.valid:
             return p, v
         return (p[0], p[1], h.z_ned_m), (v[0], v[1], h.vz_ned_mps)
 
     def status(self) -> EstimateStatus:
         """Estimator health and state for the commander's checks."""
-        p, v = self.estimate()
+        vision_ok = self.vision_ok
+        p, v = self._estimate(vision_ok)
+        return self._status(p, v, vision_ok)
+
+    def _status(self, p: Vec3, v: Vec3, vision_ok: bool) -> EstimateStatus:
+        """:meth:`status` from the estimate ``p``, ``v`` and :attr:`vision_ok` of now."""
+        att = self.att
         return EstimateStatus(
-            attitude_ok=self.att.converged,
-            position_ok=self.vision_ok,
+            attitude_ok=att.converged,
+            position_ok=vision_ok,
             pos_ned_m=p,
             vel_ned_mps=v,
-            yaw_rad=quat_yaw(self.att.q_wxyz),
-            height_ok=self.vision_ok or self.hgt.valid,
+            yaw_rad=quat_yaw(att.q_wxyz),
+            height_ok=vision_ok or self.hgt.valid,
             time_usec=self.time_usec,
         )
 
@@ -353,10 +363,12 @@ class FlightCore:
                         cmd.landed and not cmd.controller_active,
                         obs.pos_ned_m[2] if fresh else None)
         self.acc_comp.update(dt, obs.vel_ned_mps, fresh and cmd.armed)
-        pos, vel = self.estimate()
+        # the observers do not change again this tick: their estimate and health once
+        pos, vel = est_pos, est_vel = self._estimate(fresh)
+        xy_ok = self.xy_ok
         acc_sp = cmd.acceleration_target()
         target = cmd.attitude_target()
-        mode = control_mode(cmd.armed, cmd.controller_active, cmd.xy_free, self.xy_ok,
+        mode = control_mode(cmd.armed, cmd.controller_active, cmd.xy_free, xy_ok,
                             acc_sp is not None, target is not None)
         resets = self.resets.step(mode)
         if resets.start:
@@ -365,13 +377,13 @@ class FlightCore:
             self.attctl.reset_integrators()
         if not mode.active:
             if self.last_ref is not None:
-                cmd.update(dt, self.status(), self.last_ref.pos_ned_m)
+                cmd.update(dt, self._status(est_pos, est_vel, fresh), self.last_ref.pos_ned_m)
             self.motors = (0.0,) * self.n_motors
             return self.motors
         if resets.hold_xy:
             # No x/y control (ALTCTL, height-only setpoints, no position): level flight on
             # the height; the x/y reference rides on the vehicle for a jump-free return.
-            if not self.xy_ok:
+            if not xy_ok:
                 vel = (0.0, 0.0, vel[2])  # no x/y velocity to damp with
             self.ref.hold_xy(pos, vel)
             self.ndi.reset_xy()
@@ -397,7 +409,7 @@ class FlightCore:
         self.last_q_sp = q_sp
         torque = self.attctl.update(dt, q, q_sp, rates)
         self.motors = self.mixer.mix(thrust_n, torque)
-        cmd.update(dt, self.status(), ref.pos_ned_m)
+        cmd.update(dt, self._status(est_pos, est_vel, fresh), ref.pos_ned_m)
         if not cmd.armed or not cmd.controller_active:
             self.motors = (0.0,) * self.n_motors
         return self.motors

@@ -131,13 +131,15 @@ class Mixer:
         tx, ty, tz = torque_frd_nm
         d, cx, cy, cz = self._d, self._cx, self._cy, self._cz
         idx = self._idx
-        rp = [cx[i] * tx + cy[i] * ty for i in idx]
-        yw = [cz[i] * tz for i in idx]
-        t = [rp[i] + yw[i] + d[i] * thrust_n for i in idx]
+        # rp_i + yw_i + d_i T with rp_i = cx_i tx + cy_i ty and yw_i = cz_i tz below: the
+        # same operations in the same order, in one pass (the lists only when saturated)
+        t = [cx[i] * tx + cy[i] * ty + cz[i] * tz + d[i] * thrust_n for i in idx]
         if min(t) >= 0.0 and max(t) <= 1.0:
             self._saturated = False
         else:
             self._saturated = True
+            rp = [cx[i] * tx + cy[i] * ty for i in idx]
+            yw = [cz[i] * tz for i in idx]
             # work in collective units: x_i = t_i / d_i
             x = [rp[i] / d[i] for i in idx]
             k_rp = self._max_scale([0.0] * len(d), x)

@@ -3,6 +3,7 @@ for the 1 kHz simulator link, and the .tlog recorder."""
 
 from __future__ import annotations
 
+import operator
 import os
 import struct
 from enum import IntEnum
@@ -65,6 +66,10 @@ class FastCodec:
         self._slots = [(offs[w], lens[w]) for w in cls.orders]
         self._flat = all(n == 1 for n in lens)
         self._decl_of_wire = [cls.orders.index(w) for w in range(len(lens))]
+        # per wire field: (declared index, scalar?), for payload's loop over arrays
+        self._wire_plan = [(i, self._slots[i][1] == 1) for i in self._decl_of_wire]
+        # per declared field: one itemgetter over the flat wire tuple (flat messages)
+        self._decl_getter = operator.itemgetter(*[o for o, _ in self._slots])
 
     def payload(self, *fields: object) -> bytes:
         """The packed payload (full length) of the fields in declaration order (arrays as
@@ -72,12 +77,11 @@ class FastCodec:
         if self._flat:
             return self.struct.pack(*[fields[i] for i in self._decl_of_wire])
         flat: list[object] = []
-        for i in self._decl_of_wire:
-            f = fields[i]
-            if self._slots[i][1] == 1:
-                flat.append(f)
+        for i, scalar in self._wire_plan:
+            if scalar:
+                flat.append(fields[i])
             else:
-                flat.extend(f)  # type: ignore[call-overload]
+                flat.extend(fields[i])  # type: ignore[call-overload]
         return self.struct.pack(*flat)
 
     def frame(self, seq: int, sysid: int, compid: int, payload: bytes) -> bytes:
@@ -99,7 +103,7 @@ class FastCodec:
             body += bytes(self.size - plen)
         t = self.struct.unpack(body[:self.size])
         if self._flat:
-            return [t[o] for o, _ in self._slots]
+            return list(self._decl_getter(t)) if len(self._slots) > 1 else [t[0]]
         return [t[o] if n == 1 else list(t[o:o + n]) for o, n in self._slots]
 
     def whole_frame(self, data: bytes) -> int:
@@ -325,6 +329,9 @@ class Parser:
         return out
 
 
+_TLOG_TIME = struct.Struct(">Q").pack
+
+
 class TlogWriter:
     """pymavlink's .tlog format: each packet preceded by a big-endian uint64 time [us].
 
@@ -343,8 +350,9 @@ class TlogWriter:
 
     def write(self, time_usec: int, packet: bytes) -> None:
         """Record one raw MAVLink packet seen at sim time ``time_usec``."""
-        self._buf.append(struct.pack(">Q", self._base + time_usec))
-        self._buf.append(packet)
+        buf = self._buf
+        buf.append(_TLOG_TIME(self._base + time_usec))
+        buf.append(packet)
         self._n += 8 + len(packet)
         self.packets += 1
         if self._n >= self.FLUSH_BYTES:
