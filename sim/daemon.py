@@ -279,6 +279,7 @@ class SimDaemon:
         self.stop_reason = ""
         self._stop = False
         self._truth = TruthSender(self.enc)
+        self._sync_due_us = 0  # see _service_sync; 0: look at every client now
 
     # -- set-up -----------------------------------------------------------------------
     def _listen(self, port: int) -> socket.socket:
@@ -411,6 +412,15 @@ class SimDaemon:
             self._drop(name)
         if accept:
             self._accept_late(accept, t_us)
+        # the next instant anything is due here (run() skips the steps before it)
+        due = 2**62
+        for c in self.clients:
+            if c.owed_wake >= 0:
+                due = 0  # a late answer is polled for every step
+                break
+            if c.wake_us and c.wake_us[0] < due:
+                due = c.wake_us[0]
+        self._sync_due_us = due
 
     def _await_reply(self, c: SyncClient, wake: int, t_us: int) -> dict[str, Any] | None:
         """The client's answer to the wake-up just sent; None if it is late (--speed > 0:
@@ -537,9 +547,10 @@ class SimDaemon:
                 if t_us >= self.max_time_us:
                     self.stop_reason = "time limit reached"
                     break
-                self._service_sync(t_us)
-                if self._stop:
-                    break
+                if t_us >= self._sync_due_us:
+                    self._service_sync(t_us)
+                    if self._stop:
+                        break
                 self._send_sensors()
                 # While the autopilot answers: ground truth (its own write, off the
                 # critical path), bookkeeping and the next step's disturbances.

@@ -156,6 +156,17 @@ class JsbsimPlant:
         self._slow_age = SLOW_EVERY
         self._last_vel = (0.0, 0.0, 0.0)
         self._accel_ned = (0.0, 0.0, 0.0)
+        # imu_truth()'s reading of this step, reused by truth() (None: not read yet)
+        self._imu_now: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+        # the properties truth() reads every step, as nodes (fdm[name] looks the name up)
+        self._truth_nodes = [node(n) for n in (
+            "velocities/v-north-fps", "velocities/v-east-fps", "velocities/v-down-fps",
+            "position/h-sl-ft", "position/from-start-neu-n-ft", "position/from-start-neu-e-ft",
+            "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad")]
+        self._imu_nodes = [node(n) for n in (
+            "accelerations/a-pilot-x-ft_sec2", "accelerations/a-pilot-y-ft_sec2",
+            "accelerations/a-pilot-z-ft_sec2", "velocities/p-rad_sec", "velocities/q-rad_sec",
+            "velocities/r-rad_sec")]
 
     def set_wind(self, wind: WindConfig) -> None:
         """Set the steady wind and turbulence (may be called at any time)."""
@@ -216,16 +227,17 @@ class JsbsimPlant:
             self._push = push_ned_n
         self.fdm.run()
         self.time_usec += 1000
+        self._imu_now = None
 
     def imu_truth(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """Just what the IMU needs, cheaply: (specific force FRD [m/s^2], rates FRD [rad/s])."""
-        fdm = self.fdm
         m = 1.0 / FT_PER_M
-        return ((fdm["accelerations/a-pilot-x-ft_sec2"] * m,
-                 fdm["accelerations/a-pilot-y-ft_sec2"] * m,
-                 fdm["accelerations/a-pilot-z-ft_sec2"] * m),
-                (fdm["velocities/p-rad_sec"], fdm["velocities/q-rad_sec"],
-                 fdm["velocities/r-rad_sec"]))
+        ax, ay, az, p, q, r = self._imu_nodes
+        imu = ((ax.get_double_value() * m, ay.get_double_value() * m,
+                az.get_double_value() * m),
+               (p.get_double_value(), q.get_double_value(), r.get_double_value()))
+        self._imu_now = imu
+        return imu
 
     def air_velocity_frd_mps(self) -> tuple[float, float, float]:
         """The body's velocity relative to the air at the CG [m/s, body FRD] (wind and
@@ -243,20 +255,21 @@ class JsbsimPlant:
         """The current ground truth (see :class:`Truth`); call it once per step."""
         fdm = self.fdm
         m = 1.0 / FT_PER_M
+        vn, ve, vd, h, pn, pe, phi, theta, psi = self._truth_nodes
         vel = (
-            fdm["velocities/v-north-fps"] * m,
-            fdm["velocities/v-east-fps"] * m,
-            fdm["velocities/v-down-fps"] * m,
+            vn.get_double_value() * m,
+            ve.get_double_value() * m,
+            vd.get_double_value() * m,
         )
         lv = self._last_vel
         inv_dt = 1.0 / self.DT_S
         self._accel_ned = ((vel[0] - lv[0]) * inv_dt, (vel[1] - lv[1]) * inv_dt,
                            (vel[2] - lv[2]) * inv_dt)
         self._last_vel = vel
-        h_ft = fdm["position/h-sl-ft"]
+        h_ft = h.get_double_value()
         pos = (
-            (fdm["position/from-start-neu-n-ft"] - self._pos0_neu_ft[0]) * m,
-            (fdm["position/from-start-neu-e-ft"] - self._pos0_neu_ft[1]) * m,
+            (pn.get_double_value() - self._pos0_neu_ft[0]) * m,
+            (pe.get_double_value() - self._pos0_neu_ft[1]) * m,
             -(h_ft - self._ground_ft) * m,
         )
         self._slow_age += 1
@@ -268,20 +281,19 @@ class JsbsimPlant:
                           float(fdm["contact/unit/WOW"] or fdm["contact/unit[1]/WOW"]
                                 or fdm["contact/unit[2]/WOW"] or fdm["contact/unit[3]/WOW"]))
         lat, lon, pressure, temperature, wow = self._slow
-        q = quat_from_euler(fdm["attitude/phi-rad"], fdm["attitude/theta-rad"],
-                            fdm["attitude/psi-rad"])
+        q = quat_from_euler(phi.get_double_value(), theta.get_double_value(),
+                            psi.get_double_value())
         if q[0] < 0.0:  # one hemisphere: JSBSim reports psi in [0, 2 pi)
             q = (-q[0], -q[1], -q[2], -q[3])
+        # the same properties as imu_truth() reads, of the same step: its reading when taken
+        sf, rates = self._imu_now if self._imu_now is not None else self.imu_truth()
         return Truth(
             time_usec=self.time_usec,
             pos_ned_m=pos,
             vel_ned_mps=vel,
             q_wxyz=q,
-            rates_frd_rad_s=(fdm["velocities/p-rad_sec"], fdm["velocities/q-rad_sec"],
-                             fdm["velocities/r-rad_sec"]),
-            specific_force_frd_mps2=(fdm["accelerations/a-pilot-x-ft_sec2"] * m,
-                                     fdm["accelerations/a-pilot-y-ft_sec2"] * m,
-                                     fdm["accelerations/a-pilot-z-ft_sec2"] * m),
+            rates_frd_rad_s=rates,
+            specific_force_frd_mps2=sf,
             accel_ned_mps2=self._accel_ned,
             lat_deg=lat,
             lon_deg=lon,
