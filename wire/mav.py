@@ -170,6 +170,20 @@ _FAST: dict[int, FastCodec] = {
     mid: c for mid in FAST_IDS if (c := codec_of(mavlink.mavlink_map[mid])) is not None}
 
 
+class _FastDecoders(dict[int, "FastCodec | None"]):
+    """The parser's struct-speed decoder of a message id (None: pymavlink decodes it, a
+    message with char fields), made on first use."""
+
+    def __missing__(self, msgid: int) -> FastCodec | None:
+        cls = mavlink.mavlink_map.get(msgid)
+        codec = codec_of(cls) if cls is not None else None
+        self[msgid] = codec
+        return codec
+
+
+_FAST_DECODE = _FastDecoders(_FAST)
+
+
 class Encoder:
     """Packs messages with a running sequence number; ``pack(msg) -> bytes``."""
 
@@ -218,7 +232,8 @@ class Parser:
     ``unknown_ids`` (pymavlink would hand it on as an unchecked ``MAVLink_unknown``: its CRC
     cannot be checked without the id's CRC_EXTRA, so random bytes pass as such frames, and
     on a stream its claimed length would swallow the frames behind it: found by fuzzing
-    TCP 4560). Unsigned MAVLink 2 frames of ``FAST_IDS`` are decoded by :class:`FastCodec`.
+    TCP 4560). Unsigned MAVLink 2 frames of every message without char fields are decoded
+    by :class:`FastCodec` (the message pymavlink's decode gives, at struct speed).
     :meth:`feed_datagram` is for links whose datagrams hold whole frames (UDP): a frame cut
     short at the end of a datagram is bad, not the start of the next datagram. The CRC is
     checked (fastcrc) before pymavlink's decode is tried, so garbage costs about a
@@ -289,7 +304,7 @@ class Parser:
                 i += 1
                 continue
             try:
-                fast = _FAST.get(buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16) \
+                fast = _FAST_DECODE[buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16] \
                     if b == 0xFD and not buf[i + 2] & 1 else None
                 out.append(fast.decode(buf[i:i + total]) if fast is not None
                            else decode(bytearray(buf[i:i + total])))

@@ -154,3 +154,27 @@ def test_pack_of_every_message_without_char_fields_is_pymavlinks_bytes():
             assert fast.pack(msg) == want, (cls.msgname, k)
             assert fast.mav.seq == (ref.seq + 1) % 256
     assert taken > 100
+
+
+def test_parser_decodes_every_message_as_pymavlink_does():
+    """The parser's struct-speed decode (every message without char fields, unsigned
+    MAVLink 2) gives pymavlink's message: fields, header, buffer; char messages and MAVLink
+    1 frames still go through pymavlink."""
+    rng = np.random.default_rng(23)
+    fast = 0
+    for cls in mavlink.mavlink_map.values():
+        fmt = cls.unpacker.format
+        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        if "s" in fmt or "c" in fmt:
+            continue
+        fast += 1
+        for _ in range(3):
+            frame = Encoder(3, 7).pack(cls(*_random_fields(cls, rng)))
+            (m,) = Parser().feed(frame)
+            want = mavlink.MAVLink(None).decode(bytearray(frame))
+            _same_message(m, want)
+            assert m._signed is False and m.get_payload() == want.get_payload(), cls.msgname
+    assert fast > 100
+    text = Encoder(1, 1).pack(mavlink.MAVLink_statustext_message(6, b"hello", 0, 0))
+    (m,) = Parser().feed(text)
+    assert m.text == "hello"
