@@ -75,25 +75,29 @@ LATE_WARNINGS = 10  # the first late answers each warned of; then every LATE_WAR
 LATE_WARN_EVERY = 100
 
 
-def hil_state_quaternion(t: Truth) -> mavlink.MAVLink_message:
-    """PX4's ground truth message of ``t`` (quantised as the message is)."""
+def _cm(x: float) -> int:
+    return max(-32767, min(32767, int(round(x * 100))))
+
+
+def _mg(x: float) -> int:
+    return max(-32767, min(32767, int(round(x / 9.80665 * 1000))))
+
+
+def hil_state_quaternion_fields(t: Truth) -> tuple[Any, ...]:
+    """The fields (declaration order) of PX4's ground truth message of ``t``."""
     v = t.vel_ned_mps
     f = t.accel_ned_mps2
+    w = t.rates_frd_rad_s
     speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    return (t.time_usec, list(t.q_wxyz), w[0], w[1], w[2], int(round(t.lat_deg * 1e7)),
+            int(round(t.lon_deg * 1e7)), int(round(t.alt_msl_m * 1000)), _cm(v[0]),
+            _cm(v[1]), _cm(v[2]), min(65535, int(speed * 100)), min(65535, int(speed * 100)),
+            _mg(f[0]), _mg(f[1]), _mg(f[2]))
 
-    def cm(x: float) -> int:
-        return max(-32767, min(32767, int(round(x * 100))))
 
-    def mg(x: float) -> int:
-        return max(-32767, min(32767, int(round(x / 9.80665 * 1000))))
-
-    return mavlink.MAVLink_hil_state_quaternion_message(
-        t.time_usec, list(t.q_wxyz), t.rates_frd_rad_s[0], t.rates_frd_rad_s[1],
-        t.rates_frd_rad_s[2], int(round(t.lat_deg * 1e7)), int(round(t.lon_deg * 1e7)),
-        int(round(t.alt_msl_m * 1000)), cm(v[0]), cm(v[1]), cm(v[2]),
-        min(65535, int(speed * 100)), min(65535, int(speed * 100)),
-        mg(f[0]), mg(f[1]), mg(f[2]),
-    )
+def hil_state_quaternion(t: Truth) -> mavlink.MAVLink_message:
+    """PX4's ground truth message of ``t`` (quantised as the message is)."""
+    return mavlink.MAVLink_hil_state_quaternion_message(*hil_state_quaternion_fields(t))
 
 
 class TruthSender:
@@ -106,14 +110,17 @@ class TruthSender:
         self._arm_next_usec = 0
         # the float truth at struct speed, as HIL_SENSOR is (it goes out with every sample)
         self._local = hil_codec(mavlink.MAVLink_local_position_ned_message)
+        self._hsq = hil_codec(mavlink.MAVLink_hil_state_quaternion_message)
 
     def packets(self, t: Truth, camera_arm: Callable[[], tuple[float, float, float]]
                 ) -> bytes:
         """The frames of ``t``; ``camera_arm`` gives the camera's true lever arm [m, FRD]
         (a callable, asked only when it is due)."""
         p, v = t.pos_ned_m, t.vel_ned_mps
-        out = self.enc.pack(hil_state_quaternion(t)) + self.enc.pack_fast(
-            self._local, t.time_usec // 1000, p[0], p[1], p[2], v[0], v[1], v[2])
+        # pack(hil_state_quaternion(t)) without building the message: the same bytes
+        out = self.enc.pack_fast(self._hsq, *hil_state_quaternion_fields(t)) + \
+            self.enc.pack_fast(self._local, t.time_usec // 1000, p[0], p[1], p[2], v[0], v[1],
+                               v[2])
         if t.time_usec >= self._arm_next_usec:
             self._arm_next_usec = t.time_usec + int(CAMERA_ARM_PERIOD_S * 1e6)
             x, y, z = camera_arm()
@@ -464,13 +471,11 @@ class SimDaemon:
         return ", ".join(f"{c.name} {c.late}" for c in self.clients if c.late)
 
     def _send_sensors(self) -> None:
-        s = self.sim.sensors()
-        a, g, m = s.accel_frd_mps2, s.gyro_frd_rad_s, s.mag_frd_gauss
+        t_us, a, g, m, p_hpa, p_alt, temp, flags = self.sim.sensors()
         # HIL_SENSOR at struct speed (1 kHz on the critical path of the lockstep)
         self._send_hil(self.enc.pack_fast(
-            self._sensor_codec, s.time_usec, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1],
-            m[2], s.abs_pressure_hpa, 0.0, s.pressure_alt_m, s.temperature_degc,
-            s.fields_updated, 0))
+            self._sensor_codec, t_us, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1],
+            m[2], p_hpa, 0.0, p_alt, temp, flags, 0))
 
     def _send_hil(self, out: bytes) -> None:
         assert self.hil is not None

@@ -144,16 +144,10 @@ class Simulation:
                 taken = self.real_baro.update(now, p_pa, t_degc, *self._baro_air())
             if taken:
                 flags |= UPDATED_BARO
-        return SensorSample(
-            time_usec=now,
-            accel_frd_mps2=acc,
-            gyro_frd_rad_s=gyr,
-            mag_frd_gauss=self.mag.last,
-            abs_pressure_hpa=self.baro.pressure_pa * 0.01,
-            pressure_alt_m=self.baro.pressure_alt_m,
-            temperature_degc=self.baro.temperature_degc,
-            fields_updated=flags,
-        )
+        baro = self.baro
+        # positional: a named tuple's keyword construction costs more (1 kHz)
+        return SensorSample(now, acc, gyr, self.mag.last, baro.pressure_pa * 0.01,
+                            baro.pressure_alt_m, baro.temperature_degc, flags)
 
     def _mag_reference(self, realism: RealismProfile) -> tuple[float, float | None]:
         """The magnetometer interference's reference load: (the rotors' shaft power at the
