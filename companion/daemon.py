@@ -56,7 +56,7 @@ from companion.odometry import vision_messages
 from companion.timesync import TimeSync
 from vision.camera import CalibrationError, CameraModel, default_calibration_path
 from wire import zenoh_keys as keys
-from wire.mav import Parser
+from wire.mav import Parser, codec_of
 from wire.px4_modes import MainMode, mode_name
 from wire.vio import (
     MAV_CMD_VSLAM_INIT,
@@ -94,9 +94,9 @@ class _Mav:
     """MAVLink encoder for component 197 plus a tolerant parser (bad packets counted).
 
     The parser is :class:`wire.mav.Parser` (frames cut by their header, CRC checked at C
-    speed, pymavlink's decode), one datagram at a time: the autopilot streams about 400
-    messages a second to the companion, and pymavlink's byte-by-byte ``parse_buffer`` cost
-    several times as much for the same messages."""
+    speed, a struct-speed or pymavlink's decode), one datagram at a time: the autopilot
+    streams about 400 messages a second to the companion, and pymavlink's byte-by-byte
+    ``parse_buffer`` cost several times as much for the same messages."""
 
     def __init__(self, sysid: int) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=MAV_COMP_ID_VIO)
@@ -108,7 +108,15 @@ class _Mav:
         return self.parser.bad_packets
 
     def pack(self, m: mavlink.MAVLink_message) -> bytes:
-        return bytes(m.pack(self.mav))
+        """``m.pack(self.mav)``'s bytes (which leave the sequence number where it is), at
+        struct speed for a message without char fields (VISION_POSITION_ESTIMATE, TIMESYNC,
+        the setpoints)."""
+        codec = codec_of(type(m))
+        mav = self.mav
+        if codec is None or mav.signing.sign_outgoing:
+            return bytes(m.pack(mav))
+        return codec.frame(mav.seq, mav.srcSystem, mav.srcComponent,
+                           codec.payload(*[getattr(m, f) for f in codec.fieldnames]))
 
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """The valid messages of one datagram (a frame cut short at its end is bad)."""

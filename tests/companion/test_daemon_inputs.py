@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.daemon import CompanionDaemon, build_parser
+from companion.daemon import CompanionDaemon, _Mav, build_parser
 from vision.camera import CameraModel, default_calibration_path
 
 M = mavlink
@@ -30,3 +30,18 @@ def test_battery_status_gives_the_pack_voltage(daemon, cells_mv, pack_v):
     daemon.handle(M.MAVLink_battery_status_message(
         0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, volts, 1000, 100, -1, 87))
     assert daemon._state_cache["battery"] == (pytest.approx(pack_v), 87)
+
+
+def test_the_encoder_gives_pymavlinks_bytes_and_leaves_the_sequence():
+    """_Mav.pack (struct speed for messages without char fields) is byte for byte
+    ``m.pack(mav)``, which leaves the sequence number where it is."""
+    ours = _Mav(1)
+    ref = mavlink.MAVLink(None, srcSystem=1, srcComponent=197)
+    msgs = [mavlink.MAVLink_vision_position_estimate_message(
+                123_000, 0.1, -0.2, -1.4, 0.01, 0.02, 0.03, [0.5] * 21, 3),
+            mavlink.MAVLink_timesync_message(0, 42_000),
+            mavlink.MAVLink_statustext_message(6, b"hello", 0, 0),
+            mavlink.MAVLink_named_value_float_message(7, b"scale", 1.25)]
+    for m in msgs * 2:
+        assert ours.pack(m) == bytes(m.pack(ref))
+    assert ours.mav.seq == ref.seq == 0
