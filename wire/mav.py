@@ -3,6 +3,7 @@ for the 1 kHz simulator link, and the .tlog recorder."""
 
 from __future__ import annotations
 
+import operator
 import os
 import struct
 from enum import IntEnum
@@ -65,6 +66,10 @@ class FastCodec:
         self._slots = [(offs[w], lens[w]) for w in cls.orders]
         self._flat = all(n == 1 for n in lens)
         self._decl_of_wire = [cls.orders.index(w) for w in range(len(lens))]
+        # per wire field: (declared index, scalar?), for payload's loop over arrays
+        self._wire_plan = [(i, self._slots[i][1] == 1) for i in self._decl_of_wire]
+        # per declared field: one itemgetter over the flat wire tuple (flat messages)
+        self._decl_getter = operator.itemgetter(*[o for o, _ in self._slots])
 
     def payload(self, *fields: object) -> bytes:
         """The packed payload (full length) of the fields in declaration order (arrays as
@@ -72,12 +77,11 @@ class FastCodec:
         if self._flat:
             return self.struct.pack(*[fields[i] for i in self._decl_of_wire])
         flat: list[object] = []
-        for i in self._decl_of_wire:
-            f = fields[i]
-            if self._slots[i][1] == 1:
-                flat.append(f)
+        for i, scalar in self._wire_plan:
+            if scalar:
+                flat.append(fields[i])
             else:
-                flat.extend(f)  # type: ignore[call-overload]
+                flat.extend(fields[i])  # type: ignore[call-overload]
         return self.struct.pack(*flat)
 
     def frame(self, seq: int, sysid: int, compid: int, payload: bytes) -> bytes:
@@ -99,7 +103,7 @@ class FastCodec:
             body += bytes(self.size - plen)
         t = self.struct.unpack(body[:self.size])
         if self._flat:
-            return [t[o] for o, _ in self._slots]
+            return list(self._decl_getter(t)) if len(self._slots) > 1 else [t[0]]
         return [t[o] if n == 1 else list(t[o:o + n]) for o, n in self._slots]
 
     def whole_frame(self, data: bytes) -> int:
@@ -166,6 +170,20 @@ _FAST: dict[int, FastCodec] = {
     mid: c for mid in FAST_IDS if (c := codec_of(mavlink.mavlink_map[mid])) is not None}
 
 
+class _FastDecoders(dict[int, "FastCodec | None"]):
+    """The parser's struct-speed decoder of a message id (None: pymavlink decodes it, a
+    message with char fields), made on first use."""
+
+    def __missing__(self, msgid: int) -> FastCodec | None:
+        cls = mavlink.mavlink_map.get(msgid)
+        codec = codec_of(cls) if cls is not None else None
+        self[msgid] = codec
+        return codec
+
+
+_FAST_DECODE = _FastDecoders(_FAST)
+
+
 class Encoder:
     """Packs messages with a running sequence number; ``pack(msg) -> bytes``."""
 
@@ -214,7 +232,8 @@ class Parser:
     ``unknown_ids`` (pymavlink would hand it on as an unchecked ``MAVLink_unknown``: its CRC
     cannot be checked without the id's CRC_EXTRA, so random bytes pass as such frames, and
     on a stream its claimed length would swallow the frames behind it: found by fuzzing
-    TCP 4560). Unsigned MAVLink 2 frames of ``FAST_IDS`` are decoded by :class:`FastCodec`.
+    TCP 4560). Unsigned MAVLink 2 frames of every message without char fields are decoded
+    by :class:`FastCodec` (the message pymavlink's decode gives, at struct speed).
     :meth:`feed_datagram` is for links whose datagrams hold whole frames (UDP): a frame cut
     short at the end of a datagram is bad, not the start of the next datagram. The CRC is
     checked (fastcrc) before pymavlink's decode is tried, so garbage costs about a
@@ -285,7 +304,7 @@ class Parser:
                 i += 1
                 continue
             try:
-                fast = _FAST.get(buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16) \
+                fast = _FAST_DECODE[buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16] \
                     if b == 0xFD and not buf[i + 2] & 1 else None
                 out.append(fast.decode(buf[i:i + total]) if fast is not None
                            else decode(bytearray(buf[i:i + total])))
@@ -325,6 +344,9 @@ class Parser:
         return out
 
 
+_TLOG_TIME = struct.Struct(">Q").pack
+
+
 class TlogWriter:
     """pymavlink's .tlog format: each packet preceded by a big-endian uint64 time [us].
 
@@ -343,8 +365,9 @@ class TlogWriter:
 
     def write(self, time_usec: int, packet: bytes) -> None:
         """Record one raw MAVLink packet seen at sim time ``time_usec``."""
-        self._buf.append(struct.pack(">Q", self._base + time_usec))
-        self._buf.append(packet)
+        buf = self._buf
+        buf.append(_TLOG_TIME(self._base + time_usec))
+        buf.append(packet)
         self._n += 8 + len(packet)
         self.packets += 1
         if self._n >= self.FLUSH_BYTES:
