@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wire.mav import FAST_IDS, Encoder, FastCodec, Parser, mavlink
+from wire.mav import FAST_IDS, Encoder, FastCodec, Parser, codec_of, mavlink
 
 F32 = st.floats(width=32, allow_nan=False)  # NaN != NaN: compared below as bytes instead
 U8 = st.integers(0, 255)
@@ -134,16 +134,18 @@ def _random_fields(cls, rng):
     return [wire[w] for w in cls.orders]
 
 
+def _struct_speed_classes() -> list[type]:
+    """Every dialect message class the struct-speed codec takes (``codec_of``: no char
+    fields)."""
+    return [cls for cls in mavlink.mavlink_map.values() if codec_of(cls) is not None]
+
+
 def test_pack_of_every_message_without_char_fields_is_pymavlinks_bytes():
     """Encoder.pack's struct-speed path (every message it can take) gives pymavlink's
     frame byte for byte, sequence numbers running on as pymavlink's."""
     rng = np.random.default_rng(17)
     taken = 0
-    for cls in mavlink.mavlink_map.values():
-        fmt = cls.unpacker.format
-        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-        if "s" in fmt or "c" in fmt:
-            continue
+    for cls in _struct_speed_classes():
         taken += 1
         fast = Encoder(3, 7)
         for k in range(5):
@@ -162,11 +164,7 @@ def test_parser_decodes_every_message_as_pymavlink_does():
     1 frames still go through pymavlink."""
     rng = np.random.default_rng(23)
     fast = 0
-    for cls in mavlink.mavlink_map.values():
-        fmt = cls.unpacker.format
-        fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-        if "s" in fmt or "c" in fmt:
-            continue
+    for cls in _struct_speed_classes():
         fast += 1
         for _ in range(3):
             frame = Encoder(3, 7).pack(cls(*_random_fields(cls, rng)))
