@@ -56,7 +56,7 @@ from companion.odometry import vision_messages
 from companion.timesync import TimeSync
 from vision.camera import CalibrationError, CameraModel, default_calibration_path
 from wire import zenoh_keys as keys
-from wire.mav import Parser, codec_of
+from wire.mav import Encoder, Parser
 from wire.px4_modes import MainMode, mode_name
 from wire.vio import (
     MAV_CMD_VSLAM_INIT,
@@ -99,7 +99,8 @@ class _Mav:
     ``parse_buffer`` cost several times as much for the same messages."""
 
     def __init__(self, sysid: int) -> None:
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=MAV_COMP_ID_VIO)
+        self.enc = Encoder(sysid, MAV_COMP_ID_VIO)
+        self.mav = self.enc.mav
         self.parser = Parser()
 
     @property
@@ -108,15 +109,11 @@ class _Mav:
         return self.parser.bad_packets
 
     def pack(self, m: mavlink.MAVLink_message) -> bytes:
-        """``m.pack(self.mav)``'s bytes (which leave the sequence number where it is), at
-        struct speed for a message without char fields (VISION_POSITION_ESTIMATE, TIMESYNC,
-        the setpoints)."""
-        codec = codec_of(type(m))
-        mav = self.mav
-        if codec is None or mav.signing.sign_outgoing:
-            return bytes(m.pack(mav))
-        return codec.frame(mav.seq, mav.srcSystem, mav.srcComponent,
-                           codec.payload(*[getattr(m, f) for f in codec.fieldnames]))
+        """``m``'s frame, advancing the link's sequence number as ``MAVLink.send`` does (a
+        receiver counts a gap in it as lost packets): :meth:`wire.mav.Encoder.pack`, at
+        struct speed for a message without char fields (VISION_POSITION_ESTIMATE,
+        TIMESYNC, the setpoints)."""
+        return self.enc.pack(m)
 
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """The valid messages of one datagram (a frame cut short at its end is bad)."""
