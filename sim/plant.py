@@ -38,11 +38,24 @@ class GeoOrigin:
 
 @dataclass(frozen=True)
 class WindConfig:
-    """Steady wind [m/s] toward NED axes, JSBSim MIL-spec turbulence, cosine gusts."""
+    """Steady wind [m/s] toward NED axes, MIL-F-8785C low-altitude turbulence
+    (:mod:`sim.turbulence`), cosine gusts.
+
+    turbulence_wind_at_6m_mps: the spec's "wind speed at 20 ft" W20 [m/s], which sets the
+        turbulence's intensities below 1000 ft;
+    turbulence_severity: 0 turns the turbulence off; 1..7 is the spec's
+        probability-of-exceedance index, which sets only the medium/high-altitude
+        intensities (above 1000 ft over the ground, not modelled): at the heights flown
+        here every index > 0 gives the same turbulence."""
 
     steady_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    turbulence_wind_at_6m_mps: float = 0.0  # MIL-F-8785C "wind speed at 20 ft"
-    turbulence_severity: int = 0  # 0 = none, 1..7 as JSBSim's milspec severity table
+    turbulence_wind_at_6m_mps: float = 0.0
+    turbulence_severity: int = 0
+
+    @property
+    def turbulent(self) -> bool:
+        """True when the scenario has turbulence."""
+        return self.turbulence_severity > 0 and self.turbulence_wind_at_6m_mps > 0.0
 
 
 class Truth(NamedTuple):
@@ -150,6 +163,7 @@ class JsbsimPlant:
                               + [node(f"external_reactions/wrench_m{a}/magnitude-lbsft")
                                  for a in ("x", "y")]) if wrench else []
         self._air_nodes = [node(f"velocities/{c}-aero-fps") for c in ("u", "v", "w")]
+        self._gust_nodes = [node(f"atmosphere/gust-{a}-fps") for a in ("north", "east", "down")]
         self.time_usec = 0
         self._push: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._slow: tuple[float, float, float, float, float] = (0.0,) * 5
@@ -169,20 +183,21 @@ class JsbsimPlant:
             "velocities/r-rad_sec")]
 
     def set_wind(self, wind: WindConfig) -> None:
-        """Set the steady wind and turbulence (may be called at any time)."""
+        """Set the steady wind (may be called at any time). The turbulence is the caller's
+        (:class:`sim.turbulence.DrydenTurbulence` through :meth:`set_gust_ned`): JSBSim's
+        own evaluates the spec at the altitude above sea level (see that module)."""
         fdm = self.fdm
         n, e, d = wind.steady_ned_mps
         fdm["atmosphere/wind-north-fps"] = n * FT_PER_M
         fdm["atmosphere/wind-east-fps"] = e * FT_PER_M
         fdm["atmosphere/wind-down-fps"] = d * FT_PER_M
-        if wind.turbulence_severity > 0:
-            fdm["atmosphere/turb-type"] = 3  # MIL-F-8785C / MIL-HDBK-1797 Dryden
-            fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = (
-                wind.turbulence_wind_at_6m_mps * FT_PER_M
-            )
-            fdm["atmosphere/turbulence/milspec/severity"] = wind.turbulence_severity
-        else:
-            fdm["atmosphere/turb-type"] = 0
+        fdm["atmosphere/turb-type"] = 0
+
+    def set_gust_ned(self, ned_mps: tuple[float, float, float]) -> None:
+        """The turbulence's gust [m/s, NED] from this step on, added to the steady wind and
+        any cosine gust (JSBSim's user gust)."""
+        for node, v in zip(self._gust_nodes, ned_mps, strict=True):
+            node.set_double_value(v * FT_PER_M)
 
     def gust(self, ned_mps: tuple[float, float, float], rise_s: float, hold_s: float) -> None:
         """Start a JSBSim cosine gust toward ``ned_mps`` (rise, hold, then decay)."""

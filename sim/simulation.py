@@ -7,6 +7,7 @@ the next 1 ms. The daemon (``sim.daemon``) moves these over PX4's simulator prot
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -20,11 +21,14 @@ from sim.realism import RealismProfile, RealisticBaro, RealisticImu
 from sim.rotor import RotorModel
 from sim.scenario import Scenario
 from sim.sensors import Barometer, Imu, Magnetometer
+from sim.turbulence import DrydenParams, DrydenTurbulence
 from sim.vehicle import RealisedVehicle, RealisticRotors, realise
 
 KG_M3_PER_SLUG_FT3 = 515.378818
 
 # HIL_SENSOR fields_updated bits (MAVLink HIL_SENSOR_UPDATED_FLAGS).
+#: the turbulence's stream of the run's seed (``default_rng([seed, TURBULENCE_STREAM])``)
+TURBULENCE_STREAM = 0x7475726275
 UPDATED_ACCEL = 0b111
 UPDATED_GYRO = 0b111 << 3
 UPDATED_MAG = 0b111 << 6
@@ -100,6 +104,16 @@ class Simulation:
                 realism.mag, field_magnitude_gauss(af.mag.field_ned_gauss), mag_rng,
                 *self._mag_reference(realism))
         self.disturbances = DisturbanceSchedule(scenario.timeline, scenario.hover_start_s)
+        wind = scenario.wind
+        #: the MIL-F-8785C turbulence (None: the scenario has none); its own stream of the
+        #: seed, so the other draws are those of a scenario without turbulence
+        self.turbulence: DrydenTurbulence | None = None
+        if wind.turbulent:
+            self.turbulence = DrydenTurbulence(
+                DrydenParams(wind.turbulence_wind_at_6m_mps),
+                np.random.default_rng([seed & 0x7FFFFFFFFFFFFFFF, TURBULENCE_STREAM]))
+        self._wind_ned = tuple(float(v) for v in wind.steady_ned_mps)
+        self._wind_azimuth_rad = math.atan2(self._wind_ned[1], self._wind_ned[0])
         self.push_ned_n: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._prepared_usec = -1
         self._truth: Truth | None = self.plant.truth()
@@ -198,6 +212,13 @@ class Simulation:
         for g in gusts:
             self.plant.gust(g.gust_ned_mps, g.rise_s, g.hold_s)
         self.push_ned_n = push
+        turb = self.turbulence
+        if turb is not None:
+            tr = self.truth
+            v, w = tr.vel_ned_mps, self._wind_ned
+            airspeed = math.sqrt((v[0] - w[0]) ** 2 + (v[1] - w[1]) ** 2 + (v[2] - w[2]) ** 2)
+            self.plant.set_gust_ned(turb.update(self.DT_S, -tr.pos_ned_m[2], airspeed,
+                                                self._wind_azimuth_rad))
         self._prepared_usec = self.plant.time_usec
 
     def step(self, commands: list[float] | tuple[float, ...], armed: bool) -> None:
