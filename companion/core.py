@@ -593,6 +593,8 @@ class CompanionCore:
                 request_offboard = self._offboard_asked != self.init.attempt
                 self._offboard_asked = self.init.attempt
             finish = step.action is InitAction.FINISH
+            if step.text and self.init.phase is not InitPhase.FAILED:
+                texts.append(f"VSLAM init: {step.text}")  # an attempt given up, retried
             if self.init.phase is InitPhase.FAILED:
                 texts.append(f"VSLAM init failed: {self.init.message}")
         track = self.tracker.process(image, time_usec, self._rotation_prior(t_exp))

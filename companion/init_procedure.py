@@ -78,11 +78,13 @@ class InitParams:
 
 @dataclass(frozen=True)
 class InitStep:
-    """The procedure's output for one frame: an action and the height to command [m, up]
-    (NaN: no height setpoint from the procedure)."""
+    """The procedure's output for one frame: an action, the height to command [m, up]
+    (NaN: no height setpoint from the procedure) and what the vehicle should tell the
+    ground station ("" when nothing happened: an attempt given up is said here)."""
 
     action: InitAction
     height_sp_up_m: float
+    text: str = ""
 
 
 class InitProcedure:
@@ -165,6 +167,7 @@ class InitProcedure:
                 self._settled_usec = None
             if (time_usec - self._t0_usec) * 1e-6 > p.timeout_s:
                 self.finished(time_usec, False, "the climb did not complete")
+                return InitStep(InitAction.NONE, self._target_up_m, self.message)
             return InitStep(InitAction.NONE, self._target_up_m)
         if self.phase == InitPhase.DONE:
             return InitStep(InitAction.NONE, self.hover_height_up_m)

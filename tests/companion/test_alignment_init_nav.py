@@ -109,6 +109,21 @@ def test_init_climb_is_over_within_a_band_relative_to_the_climb(climb_m, off_m, 
     assert init.settle_band_m == pytest.approx(max(0.03, 0.1 * climb_m))
 
 
+def test_a_climb_given_up_is_said_and_retried_from_the_hover_height():
+    # GIVEN a climb that never gets within its band (a held downdraft, a weak vehicle)
+    init = InitProcedure(InitParams(climb_m=1.0, climb_per_height=0.0, stream_s=0.0,
+                                    timeout_s=2.0, attempts=2))
+    assert init.start(0, 3.3)
+    assert init.update(100, 3.3).action is InitAction.START
+    # WHEN it stays 0.3 m short past the timeout
+    steps = [init.update(t, 4.0) for t in range(100_000, 2_300_000, 100_000)]
+    # THEN exactly one step says the attempt was given up and why, and the next begins
+    said = [s.text for s in steps if s.text]
+    assert said == ["attempt 1 failed (the climb did not complete); retrying"]
+    assert init.phase is InitPhase.STREAM and init.attempt == 2
+    assert steps[-1].height_sp_up_m == pytest.approx(3.3)  # back to the hover height first
+
+
 def test_init_refuses_without_height():
     init = InitProcedure()
     assert not init.start(0, NAN) and "height" in init.message
