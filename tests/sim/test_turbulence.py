@@ -145,3 +145,26 @@ def test_the_plants_air_sees_the_gust_and_jsbsims_own_turbulence_is_off():
         assert abs(air[0] - still[0]) < 0.05 and abs(air[1] - still[1]) < 0.05
     finally:
         plant.close()
+
+
+def _gusts(scenario: str, seed: int, steps: int = 300) -> list[tuple[float, float, float]]:
+    from sim.scenario import load_scenario
+    from sim.simulation import Simulation
+    sc = load_scenario(scenario)
+    sim = Simulation(load_airframe(sc.airframe), sc, seed)
+    try:
+        out = []
+        for _ in range(steps):
+            sim.step([0.0] * 4, False)
+            out.append(sim.turbulence.gust_ned_mps if sim.turbulence is not None else None)
+        return out
+    finally:
+        sim.close()
+
+
+def test_the_outdoor_scenario_flies_its_seeds_turbulence_and_the_indoor_one_none():
+    a = _gusts("scenarios/hover_outdoor.json", 5)
+    assert a == _gusts("scenarios/hover_outdoor.json", 5)
+    assert a != _gusts("scenarios/hover_outdoor.json", 6)
+    assert all(g is not None and any(g) for g in a)
+    assert set(_gusts("scenarios/hover_indoor.json", 5, 10)) == {None}
