@@ -147,7 +147,7 @@ def test_the_plants_air_sees_the_gust_and_jsbsims_own_turbulence_is_off():
         plant.close()
 
 
-def _gusts(scenario: str, seed: int, steps: int = 300) -> list[tuple[float, float, float]]:
+def _gusts(scenario: str, seed: int, steps: int = 300) -> list[tuple[float, float, float] | None]:
     from sim.scenario import load_scenario
     from sim.simulation import Simulation
     sc = load_scenario(scenario)
