@@ -4,8 +4,9 @@ The generated model has no engines: each rotor is an external force along body -
 its hub, the rotors' summed reaction torque is one external body-z moment, and scripted
 disturbances are three external forces in the local NED frame at the centre of gravity.
 The plant sets their magnitudes every 1 ms step. Body drag is a JSBSim aerodynamics
-function of the body-axis airspeed, so that steady wind and JSBSim's turbulence act on
-the vehicle through the air mass. Four skid contacts give ground contact.
+function of the body-axis airspeed, so that steady wind and the turbulence
+(:mod:`sim.turbulence`, set as JSBSim's gust) act on the vehicle through the air mass.
+Four skid contacts give ground contact.
 
 JSBSim's structural frame is x aft, y right, z up (metres here, via unit="M"); body FRD
 positions convert as (x, y, z)_struct = (-x, y, -z)_frd with the CG at the origin.
