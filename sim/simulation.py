@@ -26,9 +26,10 @@ from sim.vehicle import RealisedVehicle, RealisticRotors, realise
 
 KG_M3_PER_SLUG_FT3 = 515.378818
 
-# HIL_SENSOR fields_updated bits (MAVLink HIL_SENSOR_UPDATED_FLAGS).
 #: the turbulence's stream of the run's seed (``default_rng([seed, TURBULENCE_STREAM])``)
 TURBULENCE_STREAM = 0x7475726275
+
+# HIL_SENSOR fields_updated bits (MAVLink HIL_SENSOR_UPDATED_FLAGS).
 UPDATED_ACCEL = 0b111
 UPDATED_GYRO = 0b111 << 3
 UPDATED_MAG = 0b111 << 6

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: the international foot, exactly (sim.jsbsim_model's FT_PER_M is the same rounded to 10
+#: digits; the seeded figures were flown with this one)
 FT_PER_M = 1.0 / 0.3048
 #: the spec's low-altitude range [ft]
 MIN_HEIGHT_FT = 10.0

@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 
 from sim.airframe import load_airframe
 from sim.plant import GeoOrigin, JsbsimPlant, WindConfig
+from sim.scenario import load_scenario
+from sim.simulation import Simulation
 from sim.turbulence import DrydenParams, DrydenTurbulence, dryden_scales
 
 FT = 0.3048
@@ -148,8 +150,6 @@ def test_the_plants_air_sees_the_gust_and_jsbsims_own_turbulence_is_off():
 
 
 def _gusts(scenario: str, seed: int, steps: int = 300) -> list[tuple[float, float, float] | None]:
-    from sim.scenario import load_scenario
-    from sim.simulation import Simulation
     sc = load_scenario(scenario)
     sim = Simulation(load_airframe(sc.airframe), sc, seed)
     try:
